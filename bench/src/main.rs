@@ -1,0 +1,89 @@
+//! `ufo-bench`: the benchmark harness for off-road semantic terrain mapping.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use sim::Scenario;
+
+mod cmd_world;
+mod png;
+
+/// Benchmark harness for off-road semantic terrain mapping (UFO): procedural worlds, sensors
+/// with exact labels, pseudo-labels, fusion network, scores against pseudo and exact truth.
+#[derive(Parser, Debug)]
+#[command(name = "ufo-bench", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run every stage this build has on a scenario (default: the embedded default scenario).
+    Run {
+        /// Scenario file (`scenarios/*.toml`); the embedded default when left out.
+        scenario: Option<PathBuf>,
+        /// Output folder; default `runs/NAME`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Generate a scenario's world and write PNGs of its class map and relief.
+    World {
+        /// Scenario file; the embedded default when left out.
+        scenario: Option<PathBuf>,
+        /// Output folder; default `runs/NAME/world`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Check a scenario file and print it fully resolved (every default filled in).
+    Check {
+        /// Scenario file.
+        scenario: PathBuf,
+    },
+}
+
+fn load(path: &Option<PathBuf>) -> Result<Scenario> {
+    Ok(match path {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::embedded_default(),
+    })
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command.unwrap_or(Command::Run { scenario: None, out: None }) {
+        Command::Run { scenario, out } => {
+            let scenario = load(&scenario)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
+            std::fs::create_dir_all(&out)?;
+            png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
+            let world_dir = out.join("world");
+            let (_, summary) = cmd_world::run(&scenario, &world_dir)?;
+            cmd_world::print(&summary, &world_dir);
+            println!("stages in this build: world. Sensors, drive, pseudo-labels and the fusion network are not built yet.");
+            println!("resolved scenario: {}", out.join("scenario.toml").display());
+        }
+        Command::World { scenario, out } => {
+            let scenario = load(&scenario)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("world"));
+            let (_, summary) = cmd_world::run(&scenario, &out)?;
+            cmd_world::print(&summary, &out);
+        }
+        Command::Check { scenario } => {
+            let scenario = Scenario::load(&scenario)?;
+            print!("{}", scenario.to_toml());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,33 @@
+//! `sim`: procedural off-road worlds with exact labels.
+//!
+//! A scenario ([`Scenario`]) describes the world; [`World::generate`] builds it (terrain
+//! heightfield, materials, objects, actors, all parry colliders carrying class and instance
+//! id); [`bev::rasterize_truth`] gives the exact BEV truth for any pose. No files, wall clock
+//! or global RNG inside: every random stream is seeded from the scenario.
+
+pub mod actor;
+pub mod bev;
+pub mod class;
+pub mod grid;
+pub mod material;
+pub mod noise_field;
+pub mod object;
+pub mod object_place;
+pub mod rng;
+pub mod road;
+pub mod scenario;
+pub mod scenario_check;
+pub mod terrain;
+pub mod terrain_puddle;
+pub mod world;
+
+pub use bev::BevGrid;
+pub use class::{Class, UNKNOWN_LABEL};
+pub use grid::GridSpec;
+pub use object::{Object, ObjectKind};
+pub use scenario::ScenarioSpec;
+pub use scenario_check::{Scenario, ScenarioError};
+pub use world::{World, WorldHit};
+
+/// Re-exported so users of the world speak the same geometry types.
+pub use parry3d;

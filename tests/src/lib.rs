@@ -1,0 +1,22 @@
+//! Helpers shared by the end-to-end tests.
+
+use sim::{Scenario, ScenarioSpec};
+
+/// A scenario from TOML text, panicking with the error (tests only).
+pub fn scenario(text: &str) -> Scenario {
+    Scenario::from_toml_str(text, "<test>", "test").unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A flat, empty world specification: grass only, no roads, objects or actors.
+pub fn flat_empty_spec(size_m: f32, cell_m: f32) -> ScenarioSpec {
+    let text = format!(
+        "[world]\nsize_x_m = {size_m}\nsize_y_m = {size_m}\ncell_size_m = {cell_m}\n\
+         [world.relief]\namplitude_m = 0.0\n[world.relief.micro]\nroad_m = 0.0\ngrass_m = 0.0\ndirt_m = 0.0\nrubble_m = 0.0\nvoid_m = 0.0\n\
+         [world.coverage]\ndirt = 0.0\nrubble = 0.0\npuddle = 0.0\nvoid = 0.0\n\
+         [world.roads]\nloops = 0\nbranches = 0\n\
+         [world.vegetation]\ntree_density_per_ha = 0.0\nbush_density_per_ha = 0.0\n\
+         [world.objects]\nrock_density_per_ha = 0.0\nlog_density_per_ha = 0.0\npoles = 0\nfences = 0\nbuildings = 0\n\
+         [world.actors]\npeople = 0\nvehicles = 0\n"
+    );
+    scenario(&text).spec
+}
