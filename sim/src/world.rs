@@ -19,6 +19,8 @@ use crate::road::{self, Road, RoadField};
 use crate::scenario::WorldSpec;
 use crate::terrain::{self, ROAD_BLEND_M};
 use crate::terrain_puddle;
+use crate::terrain_raycast::TerrainRaycaster;
+use crate::primitive_raycast::Primitive;
 
 /// A generated world. Fields are public; build one with [`World::generate`].
 pub struct World {
@@ -46,7 +48,12 @@ pub struct World {
     pub terrain: HeightField,
     /// Pose of the heightfield: its local x is world y, local y (up) world z, local z world x.
     pub world_from_terrain: Pose,
-    objects_bvh: Bvh,
+    /// The fast terrain ray caster (min-max pyramid), in the world frame.
+    pub terrain_caster: TerrainRaycaster,
+    /// Every primitive of every object, in the world frame: (pose, shape, object index).
+    primitives: Vec<(Pose, Primitive, u32)>,
+    primitive_aabbs: Vec<Aabb>,
+    primitives_bvh: Bvh,
 }
 
 /// A ray hit with its exact label.
@@ -108,6 +115,7 @@ impl World {
             Vector::new((grid.ny - 1) as f32 * grid.cell_size_m, 1.0, (grid.nx - 1) as f32 * grid.cell_size_m),
         );
         let world_from_terrain = Pose::from_parts(Vector::ZERO, world_from_heightfield_rotation());
+        let terrain_caster = TerrainRaycaster::new(grid, &heights);
         let mut world = World {
             spec: spec.clone(),
             grid,
@@ -121,7 +129,10 @@ impl World {
             actors,
             terrain,
             world_from_terrain,
-            objects_bvh: Bvh::new(),
+            terrain_caster,
+            primitives: Vec::new(),
+            primitive_aabbs: Vec::new(),
+            primitives_bvh: Bvh::new(),
         };
         world.insert_objects(objects);
         world
@@ -167,7 +178,24 @@ impl World {
                     }
                 }
             });
-        self.objects_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, &aabbs);
+        // Flatten compounds: one leaf per primitive, so a ray tests shapes directly.
+        let leaves = &mut self.primitive_aabbs;
+        for (k, o) in self.objects.iter().enumerate().skip(first) {
+            match o.shape.as_compound() {
+                Some(compound) => {
+                    for (part_pose, part) in compound.shapes() {
+                        let pose = o.world_from_object * *part_pose;
+                        leaves.push(part.compute_aabb(&pose));
+                        self.primitives.push((pose, Primitive::from_shape(part), k as u32));
+                    }
+                }
+                None => {
+                    leaves.push(o.shape.compute_aabb(&o.world_from_object));
+                    self.primitives.push((o.world_from_object, Primitive::from_shape(&o.shape), k as u32));
+                }
+            }
+        }
+        self.primitives_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, leaves);
     }
 
     /// Ground height at a world point, metres, on the heightfield's own triangles (the same
@@ -211,35 +239,55 @@ impl World {
         self.actors[k].pose_at(t_secs, |x, y| self.height_at_clamped(x, y))
     }
 
-    /// Casts a world-frame ray (unit direction) against everything at time `t_secs`: terrain,
-    /// objects and actors. Uses parry's own heightfield cast.
-    pub fn cast_ray(&self, ray: &Ray, max_distance_m: f32, t_secs: f64) -> Option<WorldHit> {
+    /// Casts a world-frame ray (unit direction) against everything at time `t_secs`: terrain
+    /// (the fast caster), objects and actors. `actor_poses` are the actors' poses at that time
+    /// (see [`World::actor_poses`]); pass an empty slice to leave actors out.
+    pub fn cast_ray_with(&self, ray: &Ray, max_distance_m: f32, actor_poses: &[Pose]) -> Option<WorldHit> {
         let mut best: Option<WorldHit> = None;
-        if let Some(hit) = self.terrain.cast_ray_and_get_normal(&self.world_from_terrain, ray, max_distance_m, true) {
-            let p = ray.point_at(hit.time_of_impact);
-            best = Some(WorldHit { distance_m: hit.time_of_impact, point: p, normal: hit.normal, class: self.ground_at(p.x, p.y), instance_id: TERRAIN_INSTANCE });
+        if let Some((t, normal, _)) = self.terrain_caster.cast(ray, max_distance_m) {
+            let p = ray.point_at(t);
+            best = Some(WorldHit { distance_m: t, point: p, normal, class: self.ground_at(p.x, p.y), instance_id: TERRAIN_INSTANCE });
         }
         let limit = best.map_or(max_distance_m, |b| b.distance_m);
-        if let Some((k, _)) = self.objects_bvh.cast_ray(ray, limit, |leaf, best_so_far| {
-            let o = &self.objects[leaf as usize];
-            o.shape.cast_ray(&o.world_from_object, ray, best_so_far, true)
+        if let Some((leaf, t)) = self.primitives_bvh.cast_ray(ray, limit, |leaf, best_so_far| {
+            let (pose, prim, _) = &self.primitives[leaf as usize];
+            prim.cast(pose, ray, best_so_far).map(|h| h.0)
         }) {
-            let o = &self.objects[k as usize];
-            if let Some(hit) = o.shape.cast_ray_and_get_normal(&o.world_from_object, ray, limit, true) {
-                best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: o.class(), instance_id: o.instance_id });
-            }
+            let (pose, prim, k) = &self.primitives[leaf as usize];
+            let o = &self.objects[*k as usize];
+            let normal = prim.cast(pose, ray, limit).map_or(-ray.dir, |h| h.1);
+            best = Some(WorldHit { distance_m: t, point: ray.point_at(t), normal, class: o.class(), instance_id: o.instance_id });
         }
-        for k in 0..self.actors.len() {
+        for (a, pose) in self.actors.iter().zip(actor_poses) {
             let limit = best.map_or(max_distance_m, |b| b.distance_m);
-            let a = &self.actors[k];
-            let pose = self.actor_pose(k, t_secs);
-            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(&pose, ray, limit, true) {
+            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(pose, ray, limit, true) {
                 if hit.time_of_impact < limit {
                     best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });
                 }
             }
         }
         best
+    }
+
+    /// Casts a world-frame ray against everything, actors at their pose at `t_secs`.
+    pub fn cast_ray(&self, ray: &Ray, max_distance_m: f32, t_secs: f64) -> Option<WorldHit> {
+        self.cast_ray_with(ray, max_distance_m, &self.actor_poses(t_secs))
+    }
+
+    /// Poses of every actor at time `t_secs`.
+    pub fn actor_poses(&self, t_secs: f64) -> Vec<Pose> {
+        (0..self.actors.len()).map(|k| self.actor_pose(k, t_secs)).collect()
+    }
+
+    /// The terrain alone through parry's own `HeightField` cast (the reference the fast caster
+    /// is tested and benchmarked against).
+    pub fn cast_ray_terrain_parry(&self, ray: &Ray, max_distance_m: f32) -> Option<f32> {
+        self.terrain.cast_ray(&self.world_from_terrain, ray, max_distance_m, true)
+    }
+
+    /// The terrain alone through the fast caster.
+    pub fn cast_ray_terrain(&self, ray: &Ray, max_distance_m: f32) -> Option<f32> {
+        self.terrain_caster.cast(ray, max_distance_m).map(|h| h.0)
     }
 
     /// Share of the world's samples of each ground material, indexed by class.

@@ -1,0 +1,64 @@
+//! `sim/lidar/*`: one OS1-64 scan (131,072 rays) in the forest scenario, from a pose on the
+//! trail, beside parry's own heightfield cast on the same rays. The pool is pinned to 2
+//! threads so figures mean "2 cores".
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use parry3d::math::{Pose, Rot3, Vector};
+use parry3d::query::Ray;
+use rayon::prelude::*;
+use sim::lidar_scan::cast_scan;
+use sim::{LidarModel, Scenario, World};
+
+fn forest() -> (World, LidarModel, Pose) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/forest.toml");
+    let scenario = Scenario::load(&path).expect("forest scenario");
+    let world = World::generate(&scenario.spec.world);
+    let model = LidarModel::from_spec(&scenario.spec.sensors.lidar, scenario.spec.drive.frame_rate_hz);
+    let road = &world.roads[0];
+    // Off the grid lines: parry's heightfield cast misses rays whose origin lies exactly on
+    // one (see the note in `terrain_raycast.rs`), and the comparison should measure speed.
+    let (a, b) = (road.centreline[0], road.centreline[1]);
+    let a = [a[0] + 0.013, a[1] + 0.027];
+    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+    let z = world.height_at_clamped(a[0], a[1]) + model.base_from_lidar.translation.z;
+    (world, model, Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw)))
+}
+
+fn lidar(c: &mut Criterion) {
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(2).build_global();
+    let (world, model, pose) = forest();
+    let rays: Vec<Ray> = (0..model.columns)
+        .flat_map(|col| (0..model.beams).map(move |ring| (ring, col)))
+        .map(|(ring, col)| Ray::new(pose.translation, pose.rotation * model.ray_dir(ring, col)))
+        .collect();
+    let mut group = c.benchmark_group("sim/lidar");
+    group.sample_size(10);
+    group.throughput(Throughput::Elements(rays.len() as u64));
+    group.bench_function("os1_64", |b| {
+        b.iter(|| {
+            let scan = cast_scan(&world, &model, &|_| pose, 0.0, 1);
+            let returns = scan.returns().count();
+            assert!(returns > rays.len() / 3, "a real scan returns: {returns}");
+            scan
+        })
+    });
+    let terrain_hits = |f: &(dyn Fn(&Ray) -> Option<f32> + Sync)| rays.par_iter().filter(|r| f(r).is_some()).count();
+    group.bench_function("os1_64_terrain_fast", |b| {
+        b.iter(|| {
+            let hits = terrain_hits(&|r| world.cast_ray_terrain(r, model.max_range_m));
+            assert!(hits > rays.len() / 3, "{hits}");
+            hits
+        })
+    });
+    group.bench_function("os1_64_terrain_parry", |b| {
+        b.iter(|| {
+            let hits = terrain_hits(&|r| world.cast_ray_terrain_parry(r, model.max_range_m));
+            assert!(hits > rays.len() / 3, "{hits}");
+            hits
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, lidar);
+criterion_main!(benches);
