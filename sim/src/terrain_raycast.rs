@@ -21,7 +21,7 @@ use parry3d::shape::FeatureId;
 use crate::grid::GridSpec;
 
 /// Children per side of a pyramid block.
-const FANOUT: usize = 4;
+const FANOUT: usize = 8;
 /// Height tolerance of the block test, metres: keeps rounding from culling a grazing hit.
 const Z_EPS: f32 = 1e-4;
 /// Tolerance of the in-triangle test, in cell units.
@@ -125,8 +125,10 @@ impl TerrainRaycaster {
         let lv = &self.levels[level];
         let size = lv.cells as f32 * self.grid.cell_size_m;
         let start = |axis: usize, lo: usize, hi: usize| -> usize {
+            // Truncation is floor for p >= 0 and lands on `lo` for p < 0 after the clamp
+            // (floorf is a libm call on baseline x86-64).
             let p = ray.at(t0, axis) / size;
-            (p.floor().max(lo as f32) as usize).min(hi - 1)
+            ((p.max(0.0) as usize).max(lo)).min(hi - 1)
         };
         let (mut bx, mut by) = (start(0, range[0], range[1]), start(1, range[2], range[3]));
         let step = |d: f32| if d > 0.0 { 1isize } else { -1 };
