@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use sim::Scenario;
 
+mod cmd_scan;
 mod cmd_world;
 mod png;
 
@@ -36,6 +37,18 @@ enum Command {
         /// Output folder; default `runs/NAME/world`.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// One LiDAR scan and one camera frame from a pose on the road: RGB, label and depth
+    /// images, the scan projected into the image, the scan from above.
+    Scan {
+        /// Scenario file; the embedded default when left out.
+        scenario: Option<PathBuf>,
+        /// Output folder; default `runs/NAME/scan`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Where along the first road to stand, metres of arc length.
+        #[arg(long, default_value_t = 0.0)]
+        at_m: f32,
     },
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
@@ -69,6 +82,12 @@ fn run(cli: Cli) -> Result<()> {
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("world"));
             let (_, summary) = cmd_world::run(&scenario, &out)?;
             cmd_world::print(&summary, &out);
+        }
+        Command::Scan { scenario, out, at_m } => {
+            let scenario = load(&scenario)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("scan"));
+            let summary = cmd_scan::run(&scenario, &out, at_m)?;
+            cmd_scan::print(&summary, &out);
         }
         Command::Check { scenario } => {
             let scenario = Scenario::load(&scenario)?;

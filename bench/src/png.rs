@@ -120,3 +120,12 @@ pub fn shaded_heights(heights: &[f32], nx: usize, ny: usize, cell_m: f32, step: 
     });
     (img, lo, hi)
 }
+
+/// A perceptual rainbow (turbo-like) for depth maps, `t` in [0, 1].
+pub fn turbo(t: f32) -> [u8; 3] {
+    let t = t.clamp(0.0, 1.0);
+    let r = 0.136 + t * (4.615 + t * (-42.66 + t * (132.13 + t * (-152.95 + t * 59.29))));
+    let g = 0.091 + t * (2.194 + t * (4.843 + t * (-14.19 + t * (4.28 + t * 2.83))));
+    let b = 0.107 + t * (12.64 + t * (-60.58 + t * (110.36 + t * (-89.90 + t * 27.35))));
+    [(r.clamp(0.0, 1.0) * 255.0) as u8, (g.clamp(0.0, 1.0) * 255.0) as u8, (b.clamp(0.0, 1.0) * 255.0) as u8]
+}

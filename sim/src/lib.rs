@@ -7,6 +7,9 @@
 
 pub mod actor;
 pub mod bev;
+pub mod camera_mesh;
+pub mod camera_model;
+pub mod camera_render;
 pub mod class;
 pub mod grid;
 pub mod lidar;
@@ -26,6 +29,8 @@ pub mod terrain_raycast;
 pub mod world;
 
 pub use bev::BevGrid;
+pub use camera_model::CameraModel;
+pub use camera_render::{CameraError, CameraFrame, CameraRenderer};
 pub use class::{Class, UNKNOWN_LABEL};
 pub use grid::GridSpec;
 pub use lidar::{LidarModel, LidarPoint, Scan};

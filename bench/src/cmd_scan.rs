@@ -1,0 +1,123 @@
+//! `ufo-bench scan`: one LiDAR scan and one camera frame from a pose on the road, written as
+//! images a person can check by eye.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use image::{Rgb, RgbImage};
+use parry3d::math::{Pose, Rot3, Vector};
+use serde::Serialize;
+use sim::lidar_scan::{cast_scan, class_histogram};
+use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
+
+use crate::png;
+
+/// What `scan` reports (also `scan.json`).
+#[derive(Debug, Serialize)]
+pub struct ScanSummary {
+    pub scenario: String,
+    pub rays: usize,
+    pub returns: usize,
+    pub returns_per_class: Vec<(String, usize)>,
+    pub lidar_ms: f64,
+    pub camera_ms: f64,
+    pub camera_adapter: String,
+    pub lidar_pose_xyz_m: [f32; 3],
+}
+
+/// The LiDAR's pose at arc position `s_m` along the first road (upright, along the road).
+pub fn road_pose(world: &World, model: &LidarModel, s_m: f32) -> Pose {
+    let road = &world.roads[0];
+    let n = road.centreline.len();
+    let k = ((s_m / sim::road::ROAD_SAMPLE_M) as usize) % n;
+    let (a, b) = (road.centreline[k], road.centreline[(k + 1) % n]);
+    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+    // Off the grid lines by a few millimetres, as a real pose would be.
+    let (x, y) = (a[0] + 0.0031, a[1] + 0.0027);
+    let z = world.height_at_clamped(x, y) + model.base_from_lidar.translation.z;
+    Pose::from_parts(Vector::new(x, y, z), Rot3::from_rotation_z(yaw))
+}
+
+pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let spec = &scenario.spec;
+    eprintln!("generating world of scenario '{}'...", scenario.name);
+    let world = World::generate(&spec.world);
+    anyhow::ensure!(!world.roads.is_empty(), "{}: scan needs a road to stand on (world.roads.loops >= 1)", scenario.origin);
+    let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
+    let camera = CameraModel::from_spec(&spec.sensors.camera);
+    let pose = road_pose(&world, &lidar, s_m);
+
+    let start = Instant::now();
+    let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);
+    let lidar_ms = start.elapsed().as_secs_f64() * 1e3;
+    let mut renderer = CameraRenderer::new(&world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
+    let _ = renderer.render(&world, &pose, 0.0)?; // warm-up (shader compilation)
+    let start = Instant::now();
+    let mut frame = renderer.render(&world, &pose, 0.0)?;
+    for _ in 0..9 { frame = renderer.render(&world, &pose, 0.0)?; }
+    let camera_ms = start.elapsed().as_secs_f64() * 1e3 / 10.0;
+    eprintln!("camera: {:?}", renderer.stats());
+
+    let (w, h) = (frame.width, frame.height);
+    let rgb = RgbImage::from_raw(w, h, frame.rgb.clone()).context("rgb size")?;
+    png::save_atomic(&rgb, &out.join("camera_rgb.png"))?;
+    let label = RgbImage::from_fn(w, h, |x, y| Rgb(Class::from_index(frame.label[(y * w + x) as usize]).map_or([255, 255, 255], |c| c.color_rgb8())));
+    png::save_atomic(&png::with_legend(&label, &png::class_legend(), "exact label image"), &out.join("camera_label.png"))?;
+    let max_depth = 80.0f32;
+    let depth = RgbImage::from_fn(w, h, |x, y| {
+        let d = frame.depth_m[(y * w + x) as usize];
+        if d <= 0.0 {
+            return Rgb([255, 255, 255]);
+        }
+        let t = (d / max_depth).clamp(0.0, 1.0);
+        Rgb(png::turbo(t))
+    });
+    png::save_atomic(&png::with_legend(&depth, &[(png::turbo(0.0), "0 m".into()), (png::turbo(0.5), "40 m".into()), (png::turbo(1.0), ">= 80 m".into()), ([255, 255, 255], "sky".into())], "depth along the optical axis"), &out.join("camera_depth.png"))?;
+    // The scan projected into the camera, over the RGB, coloured by exact class.
+    let mut overlay = rgb.clone();
+    for p in scan.returns() {
+        if let Some((u, v, _)) = camera.project(p.position()) {
+            let c = Class::from_index(p.class).map_or([255, 255, 255], |c| c.color_rgb8());
+            overlay.put_pixel(u as u32, v as u32, Rgb(c));
+        }
+    }
+    png::save_atomic(&overlay, &out.join("camera_lidar_overlay.png"))?;
+    png::save_atomic(&png::with_legend(&bev_points(&scan, 60.0, 8), &png::class_legend(), "LiDAR returns from above, by exact class (forward up, 60 m)"), &out.join("lidar_bev.png"))?;
+
+    let hist = class_histogram(&scan);
+    let summary = ScanSummary {
+        scenario: scenario.name.clone(),
+        rays: scan.points.len(),
+        returns: scan.returns().count(),
+        returns_per_class: Class::ALL.iter().map(|c| (c.name().to_string(), hist[c.index() as usize])).collect(),
+        lidar_ms,
+        camera_ms,
+        camera_adapter: renderer.adapter_name().to_string(),
+        lidar_pose_xyz_m: pose.translation.to_array(),
+    };
+    png::write_atomic(&out.join("scan.json"), &serde_json::to_string_pretty(&summary)?)?;
+    Ok(summary)
+}
+
+/// Returns seen from above: `range_m` around the sensor, `px_per_m` pixels a metre, forward up.
+fn bev_points(scan: &Scan, range_m: f32, px_per_m: u32) -> RgbImage {
+    let size = (2.0 * range_m) as u32 * px_per_m;
+    let mut img = RgbImage::from_pixel(size, size, Rgb([255, 255, 255]));
+    for p in scan.returns() {
+        let (col, row) = ((range_m - p.y) * px_per_m as f32, (range_m - p.x) * px_per_m as f32);
+        if col >= 0.0 && row >= 0.0 && (col as u32) < size && (row as u32) < size {
+            let c = Class::from_index(p.class).map_or([0, 0, 0], |c| if c == Class::Tree { [60, 140, 60] } else { c.color_rgb8() });
+            img.put_pixel(col as u32, row as u32, Rgb(c));
+        }
+    }
+    img
+}
+
+pub fn print(s: &ScanSummary, out: &Path) {
+    println!("scan '{}': {} rays, {} returns, LiDAR {:.1} ms, camera {:.1} ms on {}", s.scenario, s.rays, s.returns, s.lidar_ms, s.camera_ms, s.camera_adapter);
+    let per: Vec<String> = s.returns_per_class.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{c} {n}")).collect();
+    println!("returns by class: {}", per.join(", "));
+    println!("wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev}}.png and scan.json", out.display());
+}

@@ -1,0 +1,73 @@
+//! End-to-end tests of the camera: calibration against the LiDAR, determinism, labels.
+
+use parry3d::math::{Pose, Rot3, Vector};
+use sim::lidar_scan::cast_scan;
+use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scenario, World};
+
+fn road_pose(world: &World, k: usize, height_m: f32) -> Pose {
+    let road = &world.roads[0];
+    let n = road.centreline.len();
+    let (a, b) = (road.centreline[k % n], road.centreline[(k + 1) % n]);
+    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+    let (x, y) = (a[0] + 0.0031, a[1] + 0.0027);
+    Pose::from_parts(Vector::new(x, y, world.height_at_clamped(x, y) + height_m), Rot3::from_rotation_z(yaw))
+}
+
+/// Eq. 1 with K and T from `sim`: every LiDAR point the depth image shows unoccluded lands on a
+/// pixel of its own class, for at least 99% of them.
+#[test]
+fn lidar_points_project_onto_pixels_of_their_class() {
+    let scenario = Scenario::embedded_default();
+    let world = World::generate(&scenario.spec.world);
+    let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
+    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
+    let mut renderer = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("a graphics adapter");
+    let (mut checked, mut agree, mut occluded) = (0usize, 0usize, 0usize);
+    for k in [0, 300, 600] {
+        let pose = road_pose(&world, k, lidar.base_from_lidar.translation.z);
+        let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, 1);
+        let frame = renderer.render(&world, &pose, 0.0).expect("render");
+        for p in scan.returns() {
+            let Some((u, v, depth)) = camera.project(p.position()) else { continue };
+            let i = (v as u32 * frame.width + u as u32) as usize;
+            let d_img = frame.depth_m[i];
+            // Visible: the depth image agrees with the point's depth within 3% + 5 cm.
+            if d_img <= 0.0 || (d_img - depth).abs() > 0.03 * depth + 0.05 {
+                occluded += 1;
+                continue;
+            }
+            checked += 1;
+            if frame.label[i] == p.class {
+                agree += 1;
+            }
+        }
+    }
+    let rate = agree as f64 / checked as f64;
+    eprintln!("calibration: {agree} of {checked} visible points agree ({:.2}%), {occluded} occluded", 100.0 * rate);
+    assert!(checked > 5_000, "{checked} visible points");
+    assert!(rate >= 0.99, "only {:.2}% of {checked} visible points land on a pixel of their class", 100.0 * rate);
+}
+
+#[test]
+fn renders_are_bit_identical_across_runs() {
+    let scenario = Scenario::embedded_ci();
+    let world = World::generate(&scenario.spec.world);
+    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
+    let pose = road_pose(&world, 10, 1.9);
+    let mut a = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("adapter");
+    let first = a.render(&world, &pose, 0.5).expect("render");
+    let again = a.render(&world, &pose, 0.5).expect("render");
+    let mut b = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("adapter");
+    let other = b.render(&world, &pose, 0.5).expect("render");
+    assert_eq!(first, again);
+    assert_eq!(first, other);
+    // A real image: sky (void) on top, ground below, several classes.
+    let w = first.width as usize;
+    assert!(first.label[..w].contains(&Class::Void.index()), "the top row shows sky");
+    let mut seen = [false; Class::COUNT];
+    for &c in &first.label {
+        seen[c as usize] = true;
+    }
+    assert!(seen.iter().filter(|&&s| s).count() >= 4, "classes seen: {seen:?}");
+    assert!(first.depth_m.iter().any(|&d| d > 1.0));
+}
