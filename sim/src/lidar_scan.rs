@@ -46,8 +46,10 @@ fn cast_ray(world: &World, model: &LidarModel, pose: &Pose, actors: &[Pose], rin
     let Some(hit) = world.cast_ray_with(&ray, model.max_range_m, actors) else {
         return LidarPoint::no_return(ring, column, dt);
     };
+    // Natural surfaces are rough: the return falls with incidence, but far less than a
+    // Lambertian cosine would have it.
     let cos_inc = hit.normal.dot(-ray.dir).abs().clamp(0.0, 1.0);
-    let intensity = (reflectance(hit.class) * cos_inc * (-ATTENUATION_PER_M * hit.distance_m).exp()).clamp(0.0, 1.0);
+    let intensity = (reflectance(hit.class) * (0.35 + 0.65 * cos_inc) * (-ATTENUATION_PER_M * hit.distance_m).exp()).clamp(0.0, 1.0);
     let (h1, h2, h3) = (mix(h, 1), mix(h, 2), mix(h, 3));
     let p_drop = model.dropout_general + (1.0 - model.dropout_general) * model.dropout_zero_intensity * (1.0 - intensity / model.dropout_intensity_limit).max(0.0);
     if uniform(h1) < p_drop {

@@ -364,7 +364,7 @@ pub struct LidarSpec {
     /// Dropout probability at zero intensity (falls linearly to 0 at intensity
     /// `dropout_intensity_limit`, as CARLA's model), in [0, 1]. Default: 0.45.
     pub dropout_zero_intensity: f32,
-    /// Intensity above which no return is dropped, in (0, 1]. Default: 0.8.
+    /// Intensity above which no return is dropped, in (0, 1]. Default: 0.3.
     pub dropout_intensity_limit: f32,
     /// Dropout probability of every return regardless of intensity, in [0, 1]. Default: 0.0.
     pub dropout_general: f32,
@@ -383,7 +383,7 @@ impl Default for LidarSpec {
             max_range_m: 120.0,
             range_noise_std_m: 0.01,
             dropout_zero_intensity: 0.45,
-            dropout_intensity_limit: 0.8,
+            dropout_intensity_limit: 0.3,
             dropout_general: 0.0,
             mount_xyz_m: [0.3, 0.0, 1.9],
         }
