@@ -183,13 +183,13 @@ pub fn box_visible(planes: &[[f32; 4]; 5], min: [f32; 3], max: [f32; 3]) -> bool
 pub const TERRAIN_TILE_CELLS: usize = 64;
 
 /// On-screen size a terrain cell may reach before the next finer level is used, pixels.
-pub const TERRAIN_PIXELS_PER_CELL: f32 = 40.0;
+pub const TERRAIN_PIXELS_PER_CELL: f32 = 24.0;
 
 /// Builds the visible terrain around the camera: tiles in the frustum and within `far_m`,
 /// each at the coarsest step (1, 2, 4, ... samples) whose cells stay under
 /// `TERRAIN_PIXELS_PER_CELL` on screen; skirts hide the cracks between levels. Vertices sit on
 /// exact height samples.
-pub fn terrain_vertices(world: &World, camera_pos: Vector, planes: &[[f32; 4]; 5], fx_px: f32, far_m: f32, out: &mut Vec<Vertex>) {
+pub fn terrain_vertices(world: &World, camera_pos: Vector, planes: &[[f32; 4]; 5], fx_px: f32, far_m: f32, out: &mut Vec<Vertex>, indices: &mut Vec<u32>) {
     let g = &world.grid;
     let cells = TERRAIN_TILE_CELLS;
     let (tx, ty) = ((g.nx - 1).div_ceil(cells), (g.ny - 1).div_ceil(cells));
@@ -229,11 +229,11 @@ pub fn terrain_vertices(world: &World, camera_pos: Vector, planes: &[[f32; 4]; 5
     // Near to far, so that the depth test culls hidden fragments early.
     visible.sort_by(|a, b| a.0.total_cmp(&b.0));
     for (_, x0, y0, x1, y1, step) in visible {
-        emit_tile(world, x0, y0, x1, y1, step, out);
+        emit_tile(world, x0, y0, x1, y1, step, out, indices);
     }
 }
 
-fn emit_tile(world: &World, x0: usize, y0: usize, x1: usize, y1: usize, step: usize, out: &mut Vec<Vertex>) {
+fn emit_tile(world: &World, x0: usize, y0: usize, x1: usize, y1: usize, step: usize, out: &mut Vec<Vertex>, indices: &mut Vec<u32>) {
     let g = &world.grid;
     let h = |ix: usize, iy: usize| world.heights[g.index(ix, iy)];
     let normal = |ix: usize, iy: usize| {
@@ -249,20 +249,28 @@ fn emit_tile(world: &World, x0: usize, y0: usize, x1: usize, y1: usize, step: us
     };
     let xs: Vec<usize> = (x0..x1).step_by(step).chain(std::iter::once(x1)).collect();
     let ys: Vec<usize> = (y0..y1).step_by(step).chain(std::iter::once(y1)).collect();
-    for j in 0..ys.len() - 1 {
-        for i in 0..xs.len() - 1 {
-            let (a, b, c, d) = (vert(xs[i], ys[j], 0.0), vert(xs[i + 1], ys[j], 0.0), vert(xs[i], ys[j + 1], 0.0), vert(xs[i + 1], ys[j + 1], 0.0));
+    // Shared grid vertices (labels come from the class texture, so sharing is safe).
+    let base = out.len() as u32;
+    let nxv = xs.len() as u32;
+    for &iy in &ys {
+        for &ix in &xs {
+            out.push(vert(ix, iy, 0.0));
+        }
+    }
+    for j in 0..ys.len() as u32 - 1 {
+        for i in 0..nxv - 1 {
+            let (a, b, c, d) = (base + j * nxv + i, base + j * nxv + i + 1, base + (j + 1) * nxv + i, base + (j + 1) * nxv + i + 1);
             // The same diagonal as the heightfield: (i+1, j) to (i, j+1).
-            out.extend_from_slice(&[a, b, c, b, d, c]);
+            indices.extend_from_slice(&[a, b, c, b, d, c]);
         }
     }
     // Skirts along the four edges, dropping by the coarsest level's possible error.
     if step > 1 {
         let drop = 0.05 * step as f32;
         let mut skirt = |p: (usize, usize), q: (usize, usize)| {
-            let (a, b) = (vert(p.0, p.1, 0.0), vert(q.0, q.1, 0.0));
-            let (c, d) = (vert(p.0, p.1, drop), vert(q.0, q.1, drop));
-            out.extend_from_slice(&[a, b, c, b, d, c]);
+            let k = out.len() as u32;
+            out.extend_from_slice(&[vert(p.0, p.1, 0.0), vert(q.0, q.1, 0.0), vert(p.0, p.1, drop), vert(q.0, q.1, drop)]);
+            indices.extend_from_slice(&[k, k + 1, k + 2, k + 1, k + 3, k + 2]);
         };
         for i in 0..xs.len() - 1 {
             skirt((xs[i], y0), (xs[i + 1], y0));

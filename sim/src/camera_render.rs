@@ -80,11 +80,14 @@ pub struct CameraRenderer {
     tiles: Vec<Tile>,
     dynamic_buffer: wgpu::Buffer,
     dynamic_capacity: usize,
+    index_buffer: wgpu::Buffer,
+    index_capacity: usize,
     color: Target,
     label: Target,
     depth_out: Target,
     depth: wgpu::TextureView,
     scratch: Vec<Vertex>,
+    scratch_indices: Vec<u32>,
     stats: RenderStats,
 }
 
@@ -247,6 +250,8 @@ impl CameraRenderer {
         });
         let dynamic_capacity = 1 << 20;
         let dynamic_buffer = Self::vertex_buffer(&device, dynamic_capacity);
+        let index_capacity = 1 << 21;
+        let index_buffer = Self::index_buffer(&device, index_capacity);
         let (w, h) = (model.width_px, model.height_px);
         let target = |format, bpp: u32, label: &str| {
             let texture = device.create_texture(&wgpu::TextureDescriptor {
@@ -299,11 +304,14 @@ impl CameraRenderer {
             tiles,
             dynamic_buffer,
             dynamic_capacity,
+            index_buffer,
+            index_capacity,
             color,
             label,
             depth_out,
             depth,
             scratch: Vec::new(),
+            scratch_indices: Vec::new(),
             stats: RenderStats::default(),
         })
     }
@@ -313,6 +321,15 @@ impl CameraRenderer {
             label: Some("terrain and actors"),
             size: (vertices * std::mem::size_of::<Vertex>()) as u64,
             usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn index_buffer(device: &wgpu::Device, indices: usize) -> wgpu::Buffer {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("terrain and actor indices"),
+            size: (indices * 4) as u64,
+            usage: wgpu::BufferUsages::INDEX | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         })
     }
@@ -363,19 +380,29 @@ impl CameraRenderer {
         let planes = frustum_planes(&view_proj);
         let mesh_start = std::time::Instant::now();
         let mut scratch = std::mem::take(&mut self.scratch);
+        let mut indices = std::mem::take(&mut self.scratch_indices);
         scratch.clear();
-        terrain_vertices(world, cam, &planes, m.fx_px, DRAW_DISTANCE_M, &mut scratch);
+        indices.clear();
+        terrain_vertices(world, cam, &planes, m.fx_px, DRAW_DISTANCE_M, &mut scratch, &mut indices);
         for (k, actor) in world.actors.iter().enumerate() {
+            let first = scratch.len() as u32;
             object_triangles(&actor.object, &world.actor_pose(k, t_secs), FINE_DETAIL, &mut scratch);
+            indices.extend(first..scratch.len() as u32);
         }
         if scratch.len() > self.dynamic_capacity {
             self.dynamic_capacity = scratch.len().next_power_of_two();
             self.dynamic_buffer = Self::vertex_buffer(&self.device, self.dynamic_capacity);
         }
+        if indices.len() > self.index_capacity {
+            self.index_capacity = indices.len().next_power_of_two();
+            self.index_buffer = Self::index_buffer(&self.device, self.index_capacity);
+        }
         self.queue.write_buffer(&self.dynamic_buffer, 0, bytemuck::cast_slice(&scratch));
-        let dynamic_count = scratch.len() as u32;
-        self.stats = RenderStats { dynamic_triangles: scratch.len() / 3, static_triangles: 0, mesh_ms: mesh_start.elapsed().as_secs_f64() * 1e3 };
+        self.queue.write_buffer(&self.index_buffer, 0, bytemuck::cast_slice(&indices));
+        let dynamic_count = indices.len() as u32;
+        self.stats = RenderStats { dynamic_triangles: indices.len() / 3, static_triangles: 0, mesh_ms: mesh_start.elapsed().as_secs_f64() * 1e3 };
         self.scratch = scratch;
+        self.scratch_indices = indices;
 
         let mut encoder = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
         {
@@ -425,7 +452,8 @@ impl CameraRenderer {
             }
             if dynamic_count > 0 {
                 pass.set_vertex_buffer(0, self.dynamic_buffer.slice(..));
-                pass.draw(0..dynamic_count, 0..1);
+                pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(0..dynamic_count, 0, 0..1);
             }
             pass.set_pipeline(&self.sky_pipeline);
             pass.draw(0..3, 0..1);

@@ -53,6 +53,18 @@ struct LocalRay {
     /// The whole ray's interval: leaf tests accept any hit in it, not only in the block's
     /// own interval, so that rounding at a block boundary never loses a hit.
     t_max: f32,
+    /// 1 / d per axis (infinite along an axis the ray does not move along).
+    inv_d: [f32; 2],
+    /// Direction of the DDA steps along x and y.
+    step: [isize; 2],
+}
+
+impl LocalRay {
+    fn new(o: [f32; 3], d: [f32; 3], t_max: f32) -> LocalRay {
+        let inv = |v: f32| if v != 0.0 { 1.0 / v } else { f32::INFINITY };
+        let step = |v: f32| if v > 0.0 { 1 } else { -1 };
+        LocalRay { o, d, t_max, inv_d: [inv(d[0]), inv(d[1])], step: [step(d[0]), step(d[1])] }
+    }
 }
 
 impl LocalRay {
@@ -113,7 +125,7 @@ impl TerrainRaycaster {
     pub fn cast(&self, ray: &Ray, max_toi: f32) -> Option<(f32, Vector, u32)> {
         let (t0, t1) = clip(&self.aabb, ray, max_toi)?;
         let o = ray.origin;
-        let lr = LocalRay { o: [o.x - self.grid.origin_m[0], o.y - self.grid.origin_m[1], o.z], d: [ray.dir.x, ray.dir.y, ray.dir.z], t_max: t1 };
+        let lr = LocalRay::new([o.x - self.grid.origin_m[0], o.y - self.grid.origin_m[1], o.z], [ray.dir.x, ray.dir.y, ray.dir.z], t1);
         let top = self.levels.len() - 1;
         let (nbx, nby) = (self.levels[top].nbx, self.levels[top].nby);
         self.walk(top, &lr, t0, t1, [0, nbx, 0, nby])
@@ -124,35 +136,35 @@ impl TerrainRaycaster {
     fn walk(&self, level: usize, ray: &LocalRay, t0: f32, t1: f32, range: [usize; 4]) -> Option<(f32, Vector, u32)> {
         let lv = &self.levels[level];
         let size = lv.cells as f32 * self.grid.cell_size_m;
-        let start = |axis: usize, lo: usize, hi: usize| -> usize {
-            // Truncation is floor for p >= 0 and lands on `lo` for p < 0 after the clamp
-            // (floorf is a libm call on baseline x86-64).
-            let p = ray.at(t0, axis) / size;
-            ((p.max(0.0) as usize).max(lo)).min(hi - 1)
-        };
-        let (mut bx, mut by) = (start(0, range[0], range[1]), start(1, range[2], range[3]));
-        let step = |d: f32| if d > 0.0 { 1isize } else { -1 };
-        let (sx, sy) = (step(ray.d[0]), step(ray.d[1]));
-        let next_boundary = |b: usize, s: isize, axis: usize| -> f32 {
-            let d = ray.d[axis];
-            if d == 0.0 {
+        let inv_size = 1.0 / size;
+        // Truncation is floor for p >= 0 and lands on the range's start for p < 0 after the
+        // clamp (floorf is a libm call on baseline x86-64).
+        let px = ray.at(t0, 0) * inv_size;
+        let py = ray.at(t0, 1) * inv_size;
+        let mut bx = ((px.max(0.0) as usize).max(range[0])).min(range[1] - 1);
+        let mut by = ((py.max(0.0) as usize).max(range[2])).min(range[3] - 1);
+        let (sx, sy) = (ray.step[0], ray.step[1]);
+        // Parameter of the next block edge along x and y, and the step between edges.
+        let edge = |b: usize, axis: usize| -> f32 {
+            if ray.d[axis] == 0.0 {
                 return f32::INFINITY;
             }
-            let edge = (b as isize + if s > 0 { 1 } else { 0 }) as f32 * size;
-            (edge - ray.o[axis]) / d
+            let e = (b + (ray.step[axis] > 0) as usize) as f32 * size;
+            (e - ray.o[axis]) * ray.inv_d[axis]
         };
-        let (dtx, dty) = (if ray.d[0] != 0.0 { size / ray.d[0].abs() } else { f32::INFINITY }, if ray.d[1] != 0.0 { size / ray.d[1].abs() } else { f32::INFINITY });
-        let (mut tx, mut ty) = (next_boundary(bx, sx, 0), next_boundary(by, sy, 1));
+        let (mut tx, mut ty) = (edge(bx, 0), edge(by, 1));
+        let (dtx, dty) = (size * ray.inv_d[0].abs(), size * ray.inv_d[1].abs());
         let mut ta = t0;
         loop {
             let tb = tx.min(ty).min(t1);
             let mm = lv.min_max[by * lv.nbx + bx];
-            let (za, zb) = (ray.at(ta, 2), ray.at(tb, 2));
+            let (za, zb) = (ray.o[2] + ray.d[2] * ta, ray.o[2] + ray.d[2] * tb);
             if za.min(zb) - Z_EPS <= mm[1] && za.max(zb) + Z_EPS >= mm[0] {
                 let hit = if level == 0 {
                     self.cell_hit(ray, bx, by, 0.0, ray.t_max)
                 } else {
-                    let child = [bx * FANOUT, ((bx + 1) * FANOUT).min(self.levels[level - 1].nbx), by * FANOUT, ((by + 1) * FANOUT).min(self.levels[level - 1].nby)];
+                    let below = &self.levels[level - 1];
+                    let child = [bx * FANOUT, ((bx + 1) * FANOUT).min(below.nbx), by * FANOUT, ((by + 1) * FANOUT).min(below.nby)];
                     self.walk(level - 1, ray, ta, tb, child)
                 };
                 if hit.is_some() {
