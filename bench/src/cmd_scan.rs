@@ -21,7 +21,10 @@ pub struct ScanSummary {
     pub returns: usize,
     pub returns_per_class: Vec<(String, usize)>,
     pub lidar_ms: f64,
+    /// Mean of 10 frames after a warm-up frame.
     pub camera_ms: f64,
+    /// Triangles drawn in the last frame (terrain and actors, static objects).
+    pub camera_triangles: [usize; 2],
     pub camera_adapter: String,
     pub lidar_pose_xyz_m: [f32; 3],
 }
@@ -53,12 +56,12 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);
     let lidar_ms = start.elapsed().as_secs_f64() * 1e3;
     let mut renderer = CameraRenderer::new(&world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
-    let _ = renderer.render(&world, &pose, 0.0)?; // warm-up (shader compilation)
+    let mut frame = renderer.render(&world, &pose, 0.0)?; // warm-up (shader compilation)
     let start = Instant::now();
-    let mut frame = renderer.render(&world, &pose, 0.0)?;
-    for _ in 0..9 { frame = renderer.render(&world, &pose, 0.0)?; }
+    for _ in 0..10 {
+        frame = renderer.render(&world, &pose, 0.0)?;
+    }
     let camera_ms = start.elapsed().as_secs_f64() * 1e3 / 10.0;
-    eprintln!("camera: {:?}", renderer.stats());
 
     let (w, h) = (frame.width, frame.height);
     let rgb = RgbImage::from_raw(w, h, frame.rgb.clone()).context("rgb size")?;
@@ -86,6 +89,19 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     png::save_atomic(&overlay, &out.join("camera_lidar_overlay.png"))?;
     png::save_atomic(&png::with_legend(&bev_points(&scan, 60.0, 8), &png::class_legend(), "LiDAR returns from above, by exact class (forward up, 60 m)"), &out.join("lidar_bev.png"))?;
 
+    // The exact BEV truth of this pose on the scenario's pipeline grid, forward up.
+    let grid = sim::BevGrid::for_preset(spec.pipeline.preset);
+    let truth = sim::bev::rasterize_truth(&world, &pose, 0.0, &grid);
+    let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
+    let bev = RgbImage::from_fn(cols, rows, |x, y| {
+        let label = truth[((rows - 1 - y) * cols + (cols - 1 - x)) as usize];
+        Rgb(Class::from_index(label).map_or([255, 255, 255], |c| c.color_rgb8()))
+    });
+    let scale = (512 / rows.max(1)).max(1);
+    let bev = image::imageops::resize(&bev, cols * scale, rows * scale, image::imageops::FilterType::Nearest);
+    let title = format!("exact BEV truth, {} m cells, x forward (up), y left", grid.cell_size_m);
+    png::save_atomic(&png::with_legend(&bev, &png::class_legend(), &title), &out.join("bev_truth.png"))?;
+
     let hist = class_histogram(&scan);
     let summary = ScanSummary {
         scenario: scenario.name.clone(),
@@ -94,6 +110,7 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
         returns_per_class: Class::ALL.iter().map(|c| (c.name().to_string(), hist[c.index() as usize])).collect(),
         lidar_ms,
         camera_ms,
+        camera_triangles: [renderer.stats().dynamic_triangles, renderer.stats().static_triangles],
         camera_adapter: renderer.adapter_name().to_string(),
         lidar_pose_xyz_m: pose.translation.to_array(),
     };
@@ -119,5 +136,5 @@ pub fn print(s: &ScanSummary, out: &Path) {
     println!("scan '{}': {} rays, {} returns, LiDAR {:.1} ms, camera {:.1} ms on {}", s.scenario, s.rays, s.returns, s.lidar_ms, s.camera_ms, s.camera_adapter);
     let per: Vec<String> = s.returns_per_class.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{c} {n}")).collect();
     println!("returns by class: {}", per.join(", "));
-    println!("wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev}}.png and scan.json", out.display());
+    println!("wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev,bev_truth}}.png and scan.json", out.display());
 }

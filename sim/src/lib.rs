@@ -17,6 +17,7 @@ pub mod lidar_scan;
 pub mod material;
 pub mod noise_field;
 pub mod object;
+pub mod object_grid;
 pub mod object_place;
 pub mod primitive_raycast;
 pub mod rng;

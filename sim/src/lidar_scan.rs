@@ -8,6 +8,7 @@ use rayon::prelude::*;
 
 use crate::class::Class;
 use crate::lidar::{reflectance, LidarModel, LidarPoint, Scan};
+use crate::object_grid::ColumnScratch;
 use crate::rng::mix;
 use crate::world::World;
 
@@ -26,24 +27,58 @@ fn uniform(h: u64) -> f32 {
 pub fn cast_scan(world: &World, model: &LidarModel, world_from_lidar_at: &(dyn Fn(f64) -> Pose + Sync), stamp_s: f64, seed: u64) -> Scan {
     let beams = model.beams;
     let mut points = vec![LidarPoint::default(); model.rays()];
-    points.par_chunks_mut(beams).enumerate().for_each(|(column, out)| {
+    points.par_chunks_mut(beams).enumerate().for_each_init(ColumnScratch::default, |scratch, (column, out)| {
         let dt = model.column_time_s(column);
         let t = stamp_s + dt as f64;
         let pose = world_from_lidar_at(t);
         let actors = world.actor_poses(t);
+        let column_rays = ColumnRays::new(world, model, &pose, column, scratch);
         for (ring, point) in out.iter_mut().enumerate() {
-            *point = cast_ray(world, model, &pose, &actors, ring, column, dt, mix(seed, (column * beams + ring) as u64));
+            *point = cast_ray(world, model, &pose, &actors, &column_rays, scratch, ring, column, dt, mix(seed, (column * beams + ring) as u64));
         }
     });
     Scan { beams, columns: model.columns, stamp_s, points }
 }
 
+/// The horizontal line a column's rays follow, when they follow one (rays within about 87
+/// degrees of the vertical); candidates gathered along it.
+struct ColumnRays {
+    u: Option<[f32; 2]>,
+}
+
+impl ColumnRays {
+    fn new(world: &World, model: &LidarModel, pose: &Pose, column: usize, scratch: &mut ColumnScratch) -> ColumnRays {
+        let dirs: Vec<_> = (0..model.beams).map(|r| pose.rotation * model.ray_dir(r, column)).collect();
+        let (sx, sy) = dirs.iter().fold((0.0f32, 0.0f32), |(a, b), d| (a + d.x, b + d.y));
+        let len = sx.hypot(sy);
+        if len < 1e-6 {
+            return ColumnRays { u: None };
+        }
+        let u = [sx / len, sy / len];
+        let (mut lateral, mut max_h) = (0.0f32, 0.0f32);
+        for d in &dirs {
+            let h = d.x * u[0] + d.y * u[1];
+            if h < 0.05 {
+                return ColumnRays { u: None };
+            }
+            lateral = lateral.max((d.x * u[1] - d.y * u[0]).abs() / h);
+            max_h = max_h.max(h);
+        }
+        world.gather_column(pose.translation, u, lateral, model.max_range_m * max_h, scratch);
+        ColumnRays { u: Some(u) }
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn cast_ray(world: &World, model: &LidarModel, pose: &Pose, actors: &[Pose], ring: usize, column: usize, dt: f32, h: u64) -> LidarPoint {
+fn cast_ray(world: &World, model: &LidarModel, pose: &Pose, actors: &[Pose], column_rays: &ColumnRays, scratch: &ColumnScratch, ring: usize, column: usize, dt: f32, h: u64) -> LidarPoint {
     let dir_l = model.ray_dir(ring, column);
     let ray = Ray::new(pose.translation, pose.rotation * dir_l);
-    let Some(hit) = world.cast_ray_with(&ray, model.max_range_m, actors) else {
+    let hit = match column_rays.u {
+        Some(u) => world.cast_ray_candidates(&ray, model.max_range_m, actors, u, &scratch.candidates),
+        None => world.cast_ray_with(&ray, model.max_range_m, actors),
+    };
+    let Some(hit) = hit else {
         return LidarPoint::no_return(ring, column, dt);
     };
     // Natural surfaces are rough: the return falls with incidence, but far less than a

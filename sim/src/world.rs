@@ -20,6 +20,7 @@ use crate::scenario::WorldSpec;
 use crate::terrain::{self, ROAD_BLEND_M};
 use crate::terrain_puddle;
 use crate::terrain_raycast::TerrainRaycaster;
+use crate::object_grid::{Candidate, ColumnScratch, PrimitiveGrid};
 use crate::primitive_raycast::Primitive;
 
 /// A generated world. Fields are public; build one with [`World::generate`].
@@ -53,6 +54,7 @@ pub struct World {
     /// Every primitive of every object, in the world frame: (pose, shape, object index).
     primitives: Vec<(Pose, Primitive, u32)>,
     primitive_aabbs: Vec<Aabb>,
+    primitive_grid: PrimitiveGrid,
     primitives_bvh: Bvh,
 }
 
@@ -132,6 +134,7 @@ impl World {
             terrain_caster,
             primitives: Vec::new(),
             primitive_aabbs: Vec::new(),
+            primitive_grid: PrimitiveGrid::default(),
             primitives_bvh: Bvh::new(),
         };
         world.insert_objects(objects);
@@ -196,6 +199,8 @@ impl World {
             }
         }
         self.primitives_bvh = Bvh::from_leaves(BvhBuildStrategy::Binned, leaves);
+        let (lo, hi) = self.grid.bounds();
+        self.primitive_grid = PrimitiveGrid::build(leaves, lo, hi);
     }
 
     /// Ground height at a world point, metres, on the heightfield's own triangles (the same
@@ -260,6 +265,66 @@ impl World {
         }
         for (a, pose) in self.actors.iter().zip(actor_poses) {
             let limit = best.map_or(max_distance_m, |b| b.distance_m);
+            if a.object.shape.compute_aabb(pose).cast_local_ray(ray, limit, true).is_none() {
+                continue;
+            }
+            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(pose, ray, limit, true) {
+                if hit.time_of_impact < limit {
+                    best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });
+                }
+            }
+        }
+        best
+    }
+
+    /// Gathers the object primitives a column of rays may hit (see `object_grid.rs`): rays
+    /// from `origin` whose horizontal part runs along the unit `u` and strays from it by at most
+    /// `lateral_per_m` per metre, up to `max_s_m` along `u`.
+    pub fn gather_column(&self, origin: Vector, u: [f32; 2], lateral_per_m: f32, max_s_m: f32, scratch: &mut ColumnScratch) {
+        self.primitive_grid.gather(&self.primitive_aabbs, origin, u, lateral_per_m, max_s_m, scratch);
+    }
+
+    /// As [`World::cast_ray_with`], with the objects taken from a column's candidates (which
+    /// must come from [`World::gather_column`] for this ray's column). Same hits, fewer tests.
+    pub fn cast_ray_candidates(&self, ray: &Ray, max_distance_m: f32, actor_poses: &[Pose], u: [f32; 2], candidates: &[Candidate]) -> Option<WorldHit> {
+        let mut best: Option<WorldHit> = None;
+        if let Some((t, normal, _)) = self.terrain_caster.cast(ray, max_distance_m) {
+            let p = ray.point_at(t);
+            best = Some(WorldHit { distance_m: t, point: p, normal, class: self.ground_at(p.x, p.y), instance_id: TERRAIN_INSTANCE });
+        }
+        let mut best_t = best.map_or(max_distance_m, |b| b.distance_m);
+        let h = ray.dir.x * u[0] + ray.dir.y * u[1];
+        let mut best_leaf = None;
+        for c in candidates {
+            // Along u the ray has gone h * t: nothing starting farther can be hit before best_t.
+            if c.s0 > h * best_t + 1e-3 {
+                break;
+            }
+            // A rising ray already above every remaining box cannot hit any of them.
+            if ray.dir.z > 0.0 && ray.origin.z + ray.dir.z * (c.s0 / h) > c.zmax_from_here + 1e-3 {
+                break;
+            }
+            if c.aabb.cast_local_ray(ray, best_t, true).is_none() {
+                continue;
+            }
+            let (pose, prim, _) = &self.primitives[c.leaf as usize];
+            if let Some((t, n)) = prim.cast(pose, ray, best_t) {
+                // An object exactly at the terrain's distance wins, as in `cast_ray_with`.
+                if t < best_t || (t == best_t && best_leaf.is_none()) {
+                    best_t = t;
+                    best_leaf = Some((c.leaf, n));
+                }
+            }
+        }
+        if let Some((leaf, normal)) = best_leaf {
+            let o = &self.objects[self.primitives[leaf as usize].2 as usize];
+            best = Some(WorldHit { distance_m: best_t, point: ray.point_at(best_t), normal, class: o.class(), instance_id: o.instance_id });
+        }
+        for (a, pose) in self.actors.iter().zip(actor_poses) {
+            let limit = best.map_or(max_distance_m, |b| b.distance_m);
+            if a.object.shape.compute_aabb(pose).cast_local_ray(ray, limit, true).is_none() {
+                continue;
+            }
             if let Some(hit) = a.object.shape.cast_ray_and_get_normal(pose, ray, limit, true) {
                 if hit.time_of_impact < limit {
                     best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });

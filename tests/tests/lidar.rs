@@ -194,6 +194,34 @@ mod model {
     }
 
     #[test]
+    fn column_candidates_hit_what_the_bvh_hits() {
+        // A tilted, moving LiDAR among many objects: the per-column candidate lists must give
+        // exactly the hits of the plain per-ray cast through parry's BVH.
+        let world = World::generate(&Scenario::embedded_default().spec.world);
+        let model = os1().noiseless();
+        let road = &world.roads[0];
+        let a = road.centreline[200];
+        let base = Vector::new(a[0] + 0.003, a[1] + 0.002, world.height_at_clamped(a[0], a[1]) + 1.9);
+        let tilt = Rot3::from_rotation_z(0.8) * Rot3::from_rotation_y(0.1) * Rot3::from_rotation_x(-0.07);
+        let at = move |t: f64| Pose::from_parts(base + Vector::new(5.0 * t as f32, 2.0 * t as f32, 0.0), tilt);
+        let scan = cast_scan(&world, &model, &at, 0.0, 1);
+        let mut objects = 0;
+        for p in &scan.points {
+            let pose = at(p.time_offset_s as f64);
+            let ray = Ray::new(pose.translation, pose.rotation * model.ray_dir(p.ring as usize, p.column as usize));
+            let want = world.cast_ray_with(&ray, model.max_range_m, &world.actor_poses(p.time_offset_s as f64));
+            match want {
+                Some(h) if h.distance_m >= model.min_range_m => {
+                    assert_eq!((p.range_m, p.class, p.instance_id), (h.distance_m, h.class.index(), h.instance_id), "ring {} column {}", p.ring, p.column);
+                    objects += (h.instance_id != 0) as usize;
+                }
+                _ => assert!(!p.is_return(), "ring {} column {}", p.ring, p.column),
+            }
+        }
+        assert!(objects > 1000, "{objects} object hits");
+    }
+
+    #[test]
     fn same_seed_same_scan_bit_for_bit_whatever_the_threads() {
         let world = World::generate(&Scenario::embedded_ci().spec.world);
         let model = LidarModel::from_spec(&LidarSpec::default(), 10.0);
