@@ -11,6 +11,7 @@ pub mod camera_mesh;
 pub mod camera_model;
 pub mod camera_render;
 pub mod class;
+pub mod drive;
 pub mod grid;
 pub mod lidar;
 pub mod lidar_scan;

@@ -297,10 +297,10 @@ pub struct DriveSpec {
     pub frames: u32,
     /// Physics steps per second, hertz, in [50, 2000]. Default: 200.
     pub physics_rate_hz: f32,
-    /// Standard deviation of the SLAM pose drift, metres per metre driven, in [0, 0.1].
-    /// Default: 0 (exact poses).
+    /// SLAM position drift: a random walk whose spread grows by this many metres per
+    /// square-root metre driven, in [0, 0.1]. Default: 0 (exact poses).
     pub pose_drift_m_per_m: f32,
-    /// Standard deviation of the SLAM heading drift, degrees per metre driven, in [0, 1].
+    /// SLAM heading drift: a random walk, degrees per square-root metre driven, in [0, 1].
     /// Default: 0.
     pub yaw_drift_deg_per_m: f32,
 }
