@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use sim::Scenario;
 
 mod cmd_scan;
+mod cmd_simulate;
 mod cmd_world;
 mod png;
 
@@ -50,6 +51,18 @@ enum Command {
         #[arg(long, default_value_t = 0.0)]
         at_m: f32,
     },
+    /// Drive and record every sequence of a scenario: MCAP files (Foxglove schemas), and the
+    /// RELLIS-3D layout with --rellis.
+    Simulate {
+        /// Scenario file; the embedded default when left out.
+        scenario: Option<PathBuf>,
+        /// Output folder; default `runs/NAME`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Also export every sequence in the RELLIS-3D folder layout (`OUT/rellis/`).
+        #[arg(long)]
+        rellis: bool,
+    },
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
         /// Scenario file.
@@ -88,6 +101,12 @@ fn run(cli: Cli) -> Result<()> {
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("scan"));
             let summary = cmd_scan::run(&scenario, &out, at_m)?;
             cmd_scan::print(&summary, &out);
+        }
+        Command::Simulate { scenario, out, rellis } => {
+            let scenario = load(&scenario)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
+            let summary = cmd_simulate::run(&scenario, &out, rellis)?;
+            cmd_simulate::print(&summary, &out);
         }
         Command::Check { scenario } => {
             let scenario = Scenario::load(&scenario)?;

@@ -1,0 +1,107 @@
+//! `ufo-bench simulate`: every sequence of a scenario, recorded as MCAP (and optionally in the
+//! RELLIS-3D layout), with a progress bar and a summary.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use sim::drive::routes;
+use sim::record_mcap::Recorder;
+use sim::simulate::Simulator;
+use sim::{Scenario, World};
+
+use crate::png;
+
+/// One sequence's summary.
+#[derive(Debug, Serialize)]
+pub struct SequenceSummary {
+    pub name: String,
+    pub role: String,
+    pub frames: usize,
+    pub path_length_m: f32,
+    pub max_path_error_m: f32,
+    pub min_wheels_in_contact: usize,
+    pub recording: String,
+}
+
+/// The run's summary (also `simulate.json`).
+#[derive(Debug, Serialize)]
+pub struct SimulateSummary {
+    pub scenario: String,
+    pub adapter: String,
+    pub sequences: Vec<SequenceSummary>,
+    pub frames: usize,
+    pub seconds: f64,
+    pub frames_per_s: f64,
+    pub world_secs: f64,
+}
+
+pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSummary> {
+    let spec = &scenario.spec;
+    anyhow::ensure!(spec.world.roads.loops >= 1, "{}: drive.path = road_loop needs a road loop: set world.roads.loops >= 1", scenario.origin);
+    let seq_dir = out.join("sequences");
+    std::fs::create_dir_all(&seq_dir).with_context(|| format!("creating {}", seq_dir.display()))?;
+    png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
+    let start = Instant::now();
+    eprintln!("generating world of scenario '{}'...", scenario.name);
+    let world = World::generate(&spec.world);
+    let world_secs = start.elapsed().as_secs_f64();
+    let mut sim = Simulator::new(&world, spec)?;
+    let (train, eval) = routes(spec.split.train_sequences, spec.split.eval_sequences);
+    let plan: Vec<(String, &str, sim::drive::Route)> = train
+        .iter()
+        .enumerate()
+        .map(|(k, r)| (format!("train_{k:02}"), "train", *r))
+        .chain(eval.iter().enumerate().map(|(k, r)| (format!("eval_{k:02}"), "eval", *r)))
+        .collect();
+    let total = plan.len() * spec.drive.frames as usize;
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames, {per_sec}, ETA {eta}").expect("template").progress_chars("=> "));
+    let sense_start = Instant::now();
+    let mut sequences = Vec::new();
+    for (seq_index, (name, role, route)) in plan.iter().enumerate() {
+        bar.set_message(name.clone());
+        let drive = sim.drive(*route, seq_index as u64);
+        let path = seq_dir.join(format!("{name}.mcap"));
+        let mut recorder = Recorder::create(&path)?;
+        let mut frames = Vec::new();
+        for i in 0..drive.frames.len() {
+            let frame = sim.frame(&drive, i, seq_index as u64)?;
+            recorder.write(&frame, &sim.lidar.base_from_lidar)?;
+            if rellis {
+                frames.push(frame);
+            }
+            bar.inc(1);
+        }
+        recorder.finish()?;
+        if rellis {
+            sim::record_rellis::export(&out.join("rellis").join(name), &frames)?;
+        }
+        let length = drive.frames.windows(2).map(|w| (w[1].world_from_lidar.translation - w[0].world_from_lidar.translation).length()).sum();
+        sequences.push(SequenceSummary {
+            name: name.clone(),
+            role: role.to_string(),
+            frames: drive.frames.len(),
+            path_length_m: length,
+            max_path_error_m: drive.max_path_error_m,
+            min_wheels_in_contact: drive.min_wheels_in_contact,
+            recording: path.display().to_string(),
+        });
+    }
+    bar.finish_and_clear();
+    let seconds = sense_start.elapsed().as_secs_f64();
+    let summary = SimulateSummary { scenario: scenario.name.clone(), adapter: sim.adapter_name().to_string(), sequences, frames: total, seconds, frames_per_s: total as f64 / seconds.max(1e-9), world_secs };
+    png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;
+    Ok(summary)
+}
+
+pub fn print(s: &SimulateSummary, out: &Path) {
+    println!("simulated '{}': {} frames in {:.1} s ({:.1} frames/s: physics + LiDAR + camera + truth + recording; world {:.1} s) on {}", s.scenario, s.frames, s.seconds, s.frames_per_s, s.world_secs, s.adapter);
+    println!("{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}", "sequence", "role", "frames", "path m", "max error m", "wheels");
+    for q in &s.sequences {
+        println!("{:<10} {:<6} {:>7} {:>9.1} {:>13.2} {:>7}", q.name, q.role, q.frames, q.path_length_m, q.max_path_error_m, q.min_wheels_in_contact);
+    }
+    println!("wrote {}/sequences/*.mcap and simulate.json", out.display());
+}

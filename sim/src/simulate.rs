@@ -1,0 +1,63 @@
+//! Simulating a sequence: drive, then at every frame a LiDAR scan (each column from the pose
+//! at its own time), a camera image at the frame's time and the exact BEV truth.
+
+use crate::bev::{rasterize_truth, BevGrid};
+use crate::camera_model::CameraModel;
+use crate::camera_render::{CameraError, CameraRenderer};
+use crate::drive::{drive, Drive, Route};
+use crate::frame::{BevTruth, Frame};
+use crate::lidar::LidarModel;
+use crate::lidar_scan::cast_scan;
+use crate::scenario::ScenarioSpec;
+use crate::world::World;
+
+/// Everything needed to simulate a scenario's sequences.
+pub struct Simulator<'w> {
+    pub world: &'w World,
+    pub lidar: LidarModel,
+    pub camera: CameraModel,
+    pub grid: BevGrid,
+    renderer: CameraRenderer,
+    spec: ScenarioSpec,
+}
+
+impl<'w> Simulator<'w> {
+    /// Opens the camera renderer for a world.
+    pub fn new(world: &'w World, spec: &ScenarioSpec) -> Result<Simulator<'w>, CameraError> {
+        let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
+        let camera = CameraModel::from_spec(&spec.sensors.camera);
+        let renderer = CameraRenderer::new(world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
+        Ok(Simulator { world, lidar, camera, grid: BevGrid::for_preset(spec.pipeline.preset), renderer, spec: spec.clone() })
+    }
+
+    /// The adapter the camera renders on.
+    pub fn adapter_name(&self) -> &str {
+        self.renderer.adapter_name()
+    }
+
+    /// Drives one sequence (physics only).
+    pub fn drive(&self, route: Route, sequence: u64) -> Drive {
+        drive(self.world, &self.spec.drive, route, self.lidar.base_from_lidar, sequence)
+    }
+
+    /// Senses frame `index` of a drive.
+    pub fn frame(&mut self, drive: &Drive, index: usize, sequence: u64) -> Result<Frame, CameraError> {
+        let poses = drive.frames[index];
+        let base_from_lidar = self.lidar.base_from_lidar;
+        let pose_at = |t: f64| drive.world_from_base_at(t) * base_from_lidar;
+        let seed = crate::rng::mix(crate::rng::mix(self.world.spec.seed, 0x5CA9 + sequence), index as u64);
+        let scan = cast_scan(self.world, &self.lidar, &pose_at, poses.stamp_s, seed);
+        let image = self.renderer.render(self.world, &poses.world_from_lidar, poses.stamp_s)?;
+        let labels = rasterize_truth(self.world, &poses.world_from_lidar, poses.stamp_s, &self.grid);
+        Ok(Frame {
+            index: index as u32,
+            stamp_s: poses.stamp_s,
+            world_from_lidar: poses.slam_world_from_lidar,
+            exact_world_from_lidar: Some(poses.world_from_lidar),
+            scan,
+            image,
+            camera: self.camera.clone(),
+            bev_truth: Some(BevTruth { grid: self.grid, labels }),
+        })
+    }
+}
