@@ -87,7 +87,10 @@ fn run(cli: Cli) -> Result<()> {
             let world_dir = out.join("world");
             let (_, summary) = cmd_world::run(&scenario, &world_dir)?;
             cmd_world::print(&summary, &world_dir);
-            println!("stages in this build: world. Sensors, drive, pseudo-labels and the fusion network are not built yet.");
+            let scan_dir = out.join("scan");
+            let summary = cmd_scan::run(&scenario, &scan_dir, 0.0)?;
+            cmd_scan::print(&summary, &scan_dir);
+            println!("stages in this build: world, sensors (scan). `ufo-bench simulate` drives and records the sequences; pseudo-labels, the fusion network and scoring are not built yet.");
             println!("resolved scenario: {}", out.join("scenario.toml").display());
         }
         Command::World { scenario, out } => {
