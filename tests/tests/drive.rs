@@ -43,3 +43,36 @@ fn same_scenario_same_drive() {
     assert_eq!(err(0), 0.0);
     assert!(err(29) > 0.0);
 }
+
+#[test]
+fn actors_move_between_frames_and_are_dynamic_in_lidar_and_camera() {
+    use parry3d::math::{Pose, Rot3, Vector};
+    use sim::lidar_scan::cast_scan;
+    use sim::{CameraModel, CameraRenderer, Class};
+    let scenario = Scenario::embedded_ci();
+    let world = World::generate(&scenario.spec.world);
+    let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
+    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
+    let mut renderer = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("a graphics adapter");
+    // A LiDAR standing 7 m behind the first actor at t = 0, looking at it.
+    let ([x, y], yaw) = world.actors[0].planar_pose_at(0.0);
+    let (px, py) = (x - 7.0 * yaw.cos() + 0.0013, y - 7.0 * yaw.sin() + 0.0017);
+    let pose = Pose::from_parts(Vector::new(px, py, world.height_at_clamped(px, py) + 1.9), Rot3::from_rotation_z(yaw));
+    let id = world.actors[0].object.instance_id;
+    let centroid = |t: f64| {
+        let scan = cast_scan(&world, &lidar, &|_| pose, t, 1);
+        let pts: Vec<Vector> = scan.returns().filter(|p| p.instance_id == id).map(|p| {
+            assert_eq!(p.class, Class::Dynamic.index());
+            pose * p.position()
+        }).collect();
+        assert!(pts.len() > 20, "the actor is seen at t = {t}: {} points", pts.len());
+        pts.iter().fold(Vector::ZERO, |a, p| a + *p) / pts.len() as f32
+    };
+    let (c0, c1) = (centroid(0.0), centroid(0.5));
+    let moved = (c1 - c0).length();
+    let speed = world.actors[0].speed_mps;
+    assert!(moved > 0.3 * speed && moved < 1.0 * speed, "the actor's points moved {moved} m in 0.5 s at {speed} m/s");
+    let frame = renderer.render(&world, &pose, 0.0).expect("render");
+    let dynamic = frame.label.iter().filter(|&&c| c == Class::Dynamic.index()).count();
+    assert!(dynamic > 50, "{dynamic} dynamic pixels in the camera");
+}
