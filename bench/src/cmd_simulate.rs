@@ -65,17 +65,43 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         bar.set_message(name.clone());
         let drive = sim.drive(*route, seq_index as u64);
         let path = seq_dir.join(format!("{name}.mcap"));
-        let mut recorder = Recorder::create(&path)?;
-        let mut frames = Vec::new();
-        for i in 0..drive.frames.len() {
-            let frame = sim.frame(&drive, i, seq_index as u64)?;
-            recorder.write(&frame, &sim.lidar.base_from_lidar)?;
-            if rellis {
-                frames.push(frame);
+        let base_from_lidar = sim.lidar.base_from_lidar;
+        // Recording (protobuf encoding, zstd) runs on its own thread, one frame behind sensing.
+        let frames = std::thread::scope(|scope| -> Result<Vec<sim::Frame>> {
+            // `None` aborts: the temporary file is removed, nothing is renamed into place.
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Option<sim::Frame>>(2);
+            let writer = scope.spawn(|| -> Result<Vec<sim::Frame>> {
+                let mut recorder = Recorder::create(&path)?;
+                let mut kept = Vec::new();
+                for frame in rx {
+                    let Some(frame) = frame else {
+                        recorder.abandon();
+                        anyhow::bail!("recording of {} abandoned", path.display());
+                    };
+                    recorder.write(&frame, &base_from_lidar)?;
+                    if rellis {
+                        kept.push(frame);
+                    }
+                }
+                recorder.finish()?;
+                Ok(kept)
+            });
+            for i in 0..drive.frames.len() {
+                let frame = match sim.frame(&drive, i, seq_index as u64) {
+                    Ok(frame) => frame,
+                    Err(e) => {
+                        let _ = tx.send(None);
+                        return Err(e.into());
+                    }
+                };
+                if tx.send(Some(frame)).is_err() {
+                    break; // the writer failed: its error is reported below
+                }
+                bar.inc(1);
             }
-            bar.inc(1);
-        }
-        recorder.finish()?;
+            drop(tx);
+            writer.join().map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
+        })?;
         if rellis {
             sim::record_rellis::export(&out.join("rellis").join(name), &frames)?;
         }

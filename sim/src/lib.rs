@@ -44,7 +44,7 @@ pub use lidar::{LidarModel, LidarPoint, Scan};
 pub use object::{Object, ObjectKind};
 pub use scenario::ScenarioSpec;
 pub use scenario_check::{Scenario, ScenarioError};
-pub use world::{World, WorldHit};
+pub use world::{ActorAt, World, WorldHit};
 
 /// Re-exported so users of the world speak the same geometry types.
 pub use parry3d;

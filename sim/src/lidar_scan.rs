@@ -10,7 +10,7 @@ use crate::class::Class;
 use crate::lidar::{reflectance, LidarModel, LidarPoint, Scan};
 use crate::object_grid::ColumnScratch;
 use crate::rng::mix;
-use crate::world::World;
+use crate::world::{ActorAt, World};
 
 /// Two-way atmospheric attenuation of intensity, per metre.
 const ATTENUATION_PER_M: f32 = 0.004;
@@ -31,7 +31,7 @@ pub fn cast_scan(world: &World, model: &LidarModel, world_from_lidar_at: &(dyn F
         let dt = model.column_time_s(column);
         let t = stamp_s + dt as f64;
         let pose = world_from_lidar_at(t);
-        let actors = world.actor_poses(t);
+        let actors = world.actors_at(t);
         let column_rays = ColumnRays::new(world, model, &pose, column, scratch);
         for (ring, point) in out.iter_mut().enumerate() {
             *point = cast_ray(world, model, &pose, &actors, &column_rays, scratch, ring, column, dt, mix(seed, (column * beams + ring) as u64));
@@ -71,7 +71,7 @@ impl ColumnRays {
 
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn cast_ray(world: &World, model: &LidarModel, pose: &Pose, actors: &[Pose], column_rays: &ColumnRays, scratch: &ColumnScratch, ring: usize, column: usize, dt: f32, h: u64) -> LidarPoint {
+fn cast_ray(world: &World, model: &LidarModel, pose: &Pose, actors: &[ActorAt], column_rays: &ColumnRays, scratch: &ColumnScratch, ring: usize, column: usize, dt: f32, h: u64) -> LidarPoint {
     let dir_l = model.ray_dir(ring, column);
     let ray = Ray::new(pose.translation, pose.rotation * dir_l);
     let hit = match column_rays.u {

@@ -203,6 +203,12 @@ impl Recorder {
         Ok(())
     }
 
+    /// Gives the recording up: the temporary file is removed.
+    pub fn abandon(self) {
+        drop(self.writer);
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+
     /// Finishes the file and renames it into place.
     pub fn finish(mut self) -> Result<(), RecordError> {
         let file = self.path.display().to_string();

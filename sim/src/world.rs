@@ -58,6 +58,13 @@ pub struct World {
     primitives_bvh: Bvh,
 }
 
+/// An actor at one instant: its pose and world box.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActorAt {
+    pub pose: Pose,
+    pub aabb: Aabb,
+}
+
 /// A ray hit with its exact label.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WorldHit {
@@ -245,9 +252,9 @@ impl World {
     }
 
     /// Casts a world-frame ray (unit direction) against everything at time `t_secs`: terrain
-    /// (the fast caster), objects and actors. `actor_poses` are the actors' poses at that time
-    /// (see [`World::actor_poses`]); pass an empty slice to leave actors out.
-    pub fn cast_ray_with(&self, ray: &Ray, max_distance_m: f32, actor_poses: &[Pose]) -> Option<WorldHit> {
+    /// (the fast caster), objects and actors. `actors` are the actors at that time
+    /// (see [`World::actors_at`]); pass an empty slice to leave actors out.
+    pub fn cast_ray_with(&self, ray: &Ray, max_distance_m: f32, actors: &[ActorAt]) -> Option<WorldHit> {
         let mut best: Option<WorldHit> = None;
         if let Some((t, normal, _)) = self.terrain_caster.cast(ray, max_distance_m) {
             let p = ray.point_at(t);
@@ -263,18 +270,7 @@ impl World {
             let normal = prim.cast(pose, ray, limit).map_or(-ray.dir, |h| h.1);
             best = Some(WorldHit { distance_m: t, point: ray.point_at(t), normal, class: o.class(), instance_id: o.instance_id });
         }
-        for (a, pose) in self.actors.iter().zip(actor_poses) {
-            let limit = best.map_or(max_distance_m, |b| b.distance_m);
-            if a.object.shape.compute_aabb(pose).cast_local_ray(ray, limit, true).is_none() {
-                continue;
-            }
-            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(pose, ray, limit, true) {
-                if hit.time_of_impact < limit {
-                    best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });
-                }
-            }
-        }
-        best
+        self.cast_actors(ray, max_distance_m, actors, best)
     }
 
     /// Gathers the object primitives a column of rays may hit (see `object_grid.rs`): rays
@@ -286,7 +282,7 @@ impl World {
 
     /// As [`World::cast_ray_with`], with the objects taken from a column's candidates (which
     /// must come from [`World::gather_column`] for this ray's column). Same hits, fewer tests.
-    pub fn cast_ray_candidates(&self, ray: &Ray, max_distance_m: f32, actor_poses: &[Pose], u: [f32; 2], candidates: &[Candidate]) -> Option<WorldHit> {
+    pub fn cast_ray_candidates(&self, ray: &Ray, max_distance_m: f32, actors: &[ActorAt], u: [f32; 2], candidates: &[Candidate]) -> Option<WorldHit> {
         let mut best: Option<WorldHit> = None;
         if let Some((t, normal, _)) = self.terrain_caster.cast(ray, max_distance_m) {
             let p = ray.point_at(t);
@@ -320,12 +316,17 @@ impl World {
             let o = &self.objects[self.primitives[leaf as usize].2 as usize];
             best = Some(WorldHit { distance_m: best_t, point: ray.point_at(best_t), normal, class: o.class(), instance_id: o.instance_id });
         }
-        for (a, pose) in self.actors.iter().zip(actor_poses) {
+        self.cast_actors(ray, max_distance_m, actors, best)
+    }
+
+    /// The nearer of `best` and the first actor hit.
+    fn cast_actors(&self, ray: &Ray, max_distance_m: f32, actors: &[ActorAt], mut best: Option<WorldHit>) -> Option<WorldHit> {
+        for (a, at) in self.actors.iter().zip(actors) {
             let limit = best.map_or(max_distance_m, |b| b.distance_m);
-            if a.object.shape.compute_aabb(pose).cast_local_ray(ray, limit, true).is_none() {
+            if at.aabb.cast_local_ray(ray, limit, true).is_none() {
                 continue;
             }
-            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(pose, ray, limit, true) {
+            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(&at.pose, ray, limit, true) {
                 if hit.time_of_impact < limit {
                     best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });
                 }
@@ -336,12 +337,17 @@ impl World {
 
     /// Casts a world-frame ray against everything, actors at their pose at `t_secs`.
     pub fn cast_ray(&self, ray: &Ray, max_distance_m: f32, t_secs: f64) -> Option<WorldHit> {
-        self.cast_ray_with(ray, max_distance_m, &self.actor_poses(t_secs))
+        self.cast_ray_with(ray, max_distance_m, &self.actors_at(t_secs))
     }
 
-    /// Poses of every actor at time `t_secs`.
-    pub fn actor_poses(&self, t_secs: f64) -> Vec<Pose> {
-        (0..self.actors.len()).map(|k| self.actor_pose(k, t_secs)).collect()
+    /// Every actor's pose and box at time `t_secs`.
+    pub fn actors_at(&self, t_secs: f64) -> Vec<ActorAt> {
+        (0..self.actors.len())
+            .map(|k| {
+                let pose = self.actor_pose(k, t_secs);
+                ActorAt { pose, aabb: self.actors[k].object.shape.compute_aabb(&pose) }
+            })
+            .collect()
     }
 
     /// The terrain alone through parry's own `HeightField` cast (the reference the fast caster

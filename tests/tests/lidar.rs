@@ -209,7 +209,7 @@ mod model {
         for p in &scan.points {
             let pose = at(p.time_offset_s as f64);
             let ray = Ray::new(pose.translation, pose.rotation * model.ray_dir(p.ring as usize, p.column as usize));
-            let want = world.cast_ray_with(&ray, model.max_range_m, &world.actor_poses(p.time_offset_s as f64));
+            let want = world.cast_ray_with(&ray, model.max_range_m, &world.actors_at(p.time_offset_s as f64));
             match want {
                 Some(h) if h.distance_m >= model.min_range_m => {
                     assert_eq!((p.range_m, p.class, p.instance_id), (h.distance_m, h.class.index(), h.instance_id), "ring {} column {}", p.ring, p.column);
