@@ -7,6 +7,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 use sim::Scenario;
 
+mod cmd_pseudo;
 mod cmd_scan;
 mod cmd_simulate;
 mod cmd_world;
@@ -63,6 +64,21 @@ enum Command {
         #[arg(long)]
         rellis: bool,
     },
+    /// Pseudo-labels with uncertainty (Eq. 1-4) for recordings, and their audit against the
+    /// exact aggregated truth and the exact world truth.
+    PseudoLabel {
+        /// A `simulate` output folder, a folder of .mcap files, or one .mcap file.
+        recordings: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Segmenter: `exact` (the exact label image) or `oracle` (the noisy oracle).
+        #[arg(long, default_value = "oracle")]
+        segmenter: String,
+        /// Noise of the oracle, in [0, 1].
+        #[arg(long, default_value_t = 0.2)]
+        noise: f32,
+    },
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
         /// Scenario file.
@@ -110,6 +126,16 @@ fn run(cli: Cli) -> Result<()> {
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
             let summary = cmd_simulate::run(&scenario, &out, rellis)?;
             cmd_simulate::print(&summary, &out);
+        }
+        Command::PseudoLabel { recordings, out, segmenter, noise } => {
+            anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
+            let segmenter = match segmenter.as_str() {
+                "exact" => ufo::Segmenter::Exact,
+                "oracle" => ufo::Segmenter::NoisyOracle { noise, seed: 1 },
+                other => anyhow::bail!("--segmenter {other}: expected `exact` or `oracle` (the trained network is not built yet)"),
+            };
+            let results = cmd_pseudo::run(&recordings, &out, segmenter, None)?;
+            cmd_pseudo::print(&results, &out);
         }
         Command::Check { scenario } => {
             let scenario = Scenario::load(&scenario)?;
