@@ -83,6 +83,7 @@ impl Recorder {
         let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io { file: tmp.display().to_string(), source })?;
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
             .profile("")
             .library("ufo-bench")
             .create(std::io::BufWriter::new(f))
