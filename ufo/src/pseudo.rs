@@ -11,7 +11,7 @@
 //! the points of its window. `aggregate_naive` re-projects every frame of the window for every
 //! reference frame, as the method reads; a test proves both give the same labels.
 
-use parry3d::math::{Pose, Vector};
+use parry3d::math::{Mat3, Pose, Vector};
 use rayon::prelude::*;
 use sim::{BevGrid, Class, Frame, UNKNOWN_LABEL};
 
@@ -25,8 +25,8 @@ pub struct PseudoConfig {
     /// Dynamic-class votes come from frames within this many of the reference. Paper: the
     /// reference scan and the scans around it (1: three scans).
     pub dynamic_half_window: usize,
-    /// Weight of a dynamic-class vote relative to a static one.
-    pub dynamic_weight: f32,
+    /// Weight of a dynamic-class vote relative to a static one (votes are counted in u16).
+    pub dynamic_weight: u16,
     /// The BEV grid (LiDAR frame of the reference).
     pub grid: BevGrid,
     /// Height crop in the reference LiDAR frame, metres. Paper: (-3, 5).
@@ -39,7 +39,7 @@ pub struct PseudoConfig {
 impl PseudoConfig {
     /// The paper's windows on a grid.
     pub fn paper(grid: BevGrid) -> PseudoConfig {
-        PseudoConfig { past: 50, future: 100, dynamic_half_window: 1, dynamic_weight: 3.0, grid, z_range_m: (-3.0, 5.0), visibility_tolerance: Some(0.05) }
+        PseudoConfig { past: 50, future: 100, dynamic_half_window: 1, dynamic_weight: 3, grid, z_range_m: (-3.0, 5.0), visibility_tolerance: Some(0.05) }
     }
 }
 
@@ -103,8 +103,14 @@ pub fn label_points_exact(frame: &Frame, cfg: &PseudoConfig) -> LabelledPoints {
 pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], t: usize) -> PseudoLabels {
     let k = Class::COUNT;
     let cells = cfg.grid.len();
-    let mut scores = vec![0.0f32; cells * k];
+    let mut scores = vec![0u16; cells * k];
+    // The world-to-reference transform as a matrix and the grid as offsets and scales, once.
     let lidar_from_world = poses[t].inverse();
+    let m = Mat3::from_quat(lidar_from_world.rotation);
+    let tr = lidar_from_world.translation;
+    let g = &cfg.grid;
+    let inv_cell = 1.0 / g.cell_size_m;
+    let (rows, cols) = (g.rows() as f32, g.cols() as f32);
     let (lo, hi) = (t.saturating_sub(cfg.past), (t + cfg.future).min(points.len() - 1));
     let dynamic = Class::Dynamic.index();
     for (tp, frame_points) in points.iter().enumerate().take(hi + 1).skip(lo) {
@@ -113,20 +119,24 @@ pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], 
             if c == dynamic && !near {
                 continue;
             }
-            let p = lidar_from_world * *w;
+            let p = m * *w + tr;
             if p.z < cfg.z_range_m.0 || p.z > cfg.z_range_m.1 {
                 continue;
             }
-            let Some((r, col)) = cfg.grid.cell_of(p.x, p.y) else { continue };
-            let cell = r * cfg.grid.cols() + col;
-            scores[cell * k + c as usize] += if c == dynamic { cfg.dynamic_weight } else { 1.0 };
+            let (r, col) = ((p.x - g.x_min_m) * inv_cell, (p.y - g.y_min_m) * inv_cell);
+            if !(r >= 0.0 && col >= 0.0 && r < rows && col < cols) {
+                continue;
+            }
+            let cell = r as usize * g.cols() + col as usize;
+            let slot = &mut scores[cell * k + c as usize];
+            *slot = slot.saturating_add(if c == dynamic { cfg.dynamic_weight } else { 1 });
         }
     }
     finish(&scores, cells)
 }
 
 /// Votes to labels and uncertainties (Eq. 2-4).
-fn finish(scores: &[f32], cells: usize) -> PseudoLabels {
+fn finish(scores: &[u16], cells: usize) -> PseudoLabels {
     let k = Class::COUNT;
     let log_k = (k as f32).ln();
     let mut labels = vec![UNKNOWN_LABEL; cells];
@@ -134,7 +144,7 @@ fn finish(scores: &[f32], cells: usize) -> PseudoLabels {
     let mut points = vec![0u32; cells];
     for cell in 0..cells {
         let s = &scores[cell * k..(cell + 1) * k];
-        let total: f32 = s.iter().sum();
+        let total: f32 = s.iter().map(|&v| v as f32).sum();
         if total <= 0.0 {
             continue;
         }
@@ -145,7 +155,7 @@ fn finish(scores: &[f32], cells: usize) -> PseudoLabels {
             }
         }
         labels[cell] = best as u8;
-        let h: f32 = s.iter().map(|&v| v / total).map(|c| c * (c + 1e-6).ln()).sum();
+        let h: f32 = s.iter().map(|&v| v as f32 / total).map(|c| c * (c + 1e-6).ln()).sum();
         uncertainty[cell] = (-h / log_k).clamp(0.0, 1.0);
         points[cell] = s.iter().map(|&v| v as u32).sum();
     }
