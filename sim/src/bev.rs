@@ -66,7 +66,7 @@ impl BevGrid {
     pub fn cell_of(&self, x: f32, y: f32) -> Option<(usize, usize)> {
         let r = ((x - self.x_min_m) / self.cell_size_m).floor();
         let c = ((y - self.y_min_m) / self.cell_size_m).floor();
-        (r >= 0.0 && c >= 0.0 && (r as usize) < self.rows() && (c as usize) < self.cols()).then(|| (r as usize, c as usize))
+        (r >= 0.0 && c >= 0.0 && (r as usize) < self.rows() && (c as usize) < self.cols()).then_some((r as usize, c as usize))
     }
 }
 
@@ -106,11 +106,10 @@ pub fn rasterize_truth(world: &World, world_from_lidar: &Pose, t_secs: f64, grid
                     continue;
                 }
                 let ray = Ray::new(Vector::new(p.x, p.y, aabb.maxs.z + 1.0), Vector::NEG_Z);
-                if let Some(t) = world.actors[*k].object.shape.cast_ray(pose, &ray, f32::MAX, true) {
-                    if aabb.maxs.z + 1.0 - t > top {
+                if let Some(t) = world.actors[*k].object.shape.cast_ray(pose, &ray, f32::MAX, true)
+                    && aabb.maxs.z + 1.0 - t > top {
                         class = Class::Dynamic;
                     }
-                }
             }
             *label = class.index();
         }

@@ -42,11 +42,10 @@ impl Occupancy {
         let (bx, by) = ((x / BUCKET_M).floor() as i32, (y / BUCKET_M).floor() as i32);
         for dy in -reach..=reach {
             for dx in -reach..=reach {
-                if let Some(list) = self.buckets.get(&(bx + dx, by + dy)) {
-                    if list.iter().any(|&(ox, oy, or)| (ox - x).hypot(oy - y) < or + r) {
+                if let Some(list) = self.buckets.get(&(bx + dx, by + dy))
+                    && list.iter().any(|&(ox, oy, or)| (ox - x).hypot(oy - y) < or + r) {
                         return false;
                     }
-                }
             }
         }
         true

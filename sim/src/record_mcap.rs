@@ -52,8 +52,8 @@ fn fx_pose(p: &Pose) -> fm::Pose {
 }
 
 fn our_pose(p: &fm::Pose) -> Pose {
-    let t = p.position.clone().unwrap_or_default();
-    let q = p.orientation.clone().unwrap_or(fm::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 });
+    let t = p.position.unwrap_or_default();
+    let q = p.orientation.unwrap_or(fm::Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 });
     Pose::from_parts(Vector::new(t.x as f32, t.y as f32, t.z as f32), Rot3::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32))
 }
 
@@ -311,7 +311,7 @@ impl PartialFrame {
             .transforms
             .iter()
             .find(|t| t.parent_frame_id == "lidar" && t.child_frame_id == "camera")
-            .map(|t| our_pose(&fm::Pose { position: t.translation.clone(), orientation: t.rotation.clone() }))
+            .map(|t| our_pose(&fm::Pose { position: t.translation, orientation: t.rotation }))
             .ok_or(format!("{at}: /tf has no lidar -> camera"))?;
         let camera = CameraModel {
             width_px: calib.width,

@@ -236,11 +236,10 @@ impl Checker<'_> {
         if let Some(e) = l.elevation_min_deg {
             self.range("sensors.lidar.elevation_min_deg", e, -90.0, 90.0);
         }
-        if let (Some(hi), Some(lo)) = (l.elevation_max_deg, l.elevation_min_deg) {
-            if lo >= hi {
+        if let (Some(hi), Some(lo)) = (l.elevation_max_deg, l.elevation_min_deg)
+            && lo >= hi {
                 self.fail("sensors.lidar.elevation_min_deg", lo, format!("must be below elevation_max_deg ({hi})"));
             }
-        }
         self.range("sensors.lidar.max_range_m", l.max_range_m, 1.0, 500.0);
         self.range("sensors.lidar.range_noise_std_m", l.range_noise_std_m, 0.0, 1.0);
         self.range("sensors.lidar.dropout_zero_intensity", l.dropout_zero_intensity, 0.0, 1.0);

@@ -326,11 +326,10 @@ impl World {
             if at.aabb.cast_local_ray(ray, limit, true).is_none() {
                 continue;
             }
-            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(&at.pose, ray, limit, true) {
-                if hit.time_of_impact < limit {
+            if let Some(hit) = a.object.shape.cast_ray_and_get_normal(&at.pose, ray, limit, true)
+                && hit.time_of_impact < limit {
                     best = Some(WorldHit { distance_m: hit.time_of_impact, point: ray.point_at(hit.time_of_impact), normal: hit.normal, class: Class::Dynamic, instance_id: a.object.instance_id });
                 }
-            }
         }
         best
     }

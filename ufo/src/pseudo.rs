@@ -73,11 +73,10 @@ fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) ->
         }
         let Some((u, v, depth)) = cam.project(p.position()) else { continue };
         let pixel = v as usize * img.width as usize + u as usize;
-        if let (Some(tol), Some(&d)) = (cfg.visibility_tolerance, img.depth_m.get(pixel)) {
-            if d <= 0.0 || (d - depth).abs() > tol * depth + 0.05 {
+        if let (Some(tol), Some(&d)) = (cfg.visibility_tolerance, img.depth_m.get(pixel))
+            && (d <= 0.0 || (d - depth).abs() > tol * depth + 0.05) {
                 continue;
             }
-        }
         let class = label_of(k, pixel);
         if class == UNKNOWN_LABEL {
             continue;

@@ -85,12 +85,11 @@ fn noisy(label: &[u8], w: usize, h: usize, noise: f32, seed: u64) -> Vec<u8> {
                 let (nx, ny) = (x as isize + dx, y as isize + dy);
                 (nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && label[ny as usize * w + nx as usize] != here).then(|| label[ny as usize * w + nx as usize])
             });
-            if let Some(n) = neighbour {
-                if unit(hv) < 0.8 * noise {
+            if let Some(n) = neighbour
+                && unit(hv) < 0.8 * noise {
                     out[i] = n;
                     continue;
                 }
-            }
             if unit(hash(hv, 7)) < 0.05 * noise {
                 out[i] = confusable(here);
             }
