@@ -6,7 +6,6 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
-use parry3d::math::{Pose, Rot3, Vector};
 use serde::Serialize;
 use sim::lidar_scan::{cast_scan, class_histogram};
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
@@ -29,19 +28,6 @@ pub struct ScanSummary {
     pub lidar_pose_xyz_m: [f32; 3],
 }
 
-/// The LiDAR's pose at arc position `s_m` along the first road (upright, along the road).
-pub fn road_pose(world: &World, model: &LidarModel, s_m: f32) -> Pose {
-    let road = &world.roads[0];
-    let n = road.centreline.len();
-    let k = ((s_m / sim::road::ROAD_SAMPLE_M) as usize) % n;
-    let (a, b) = (road.centreline[k], road.centreline[(k + 1) % n]);
-    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
-    // Off the grid lines by a few millimetres, as a real pose would be.
-    let (x, y) = (a[0] + 0.0031, a[1] + 0.0027);
-    let z = world.height_at_clamped(x, y) + model.base_from_lidar.translation.z;
-    Pose::from_parts(Vector::new(x, y, z), Rot3::from_rotation_z(yaw))
-}
-
 pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let spec = &scenario.spec;
@@ -50,7 +36,8 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     anyhow::ensure!(!world.roads.is_empty(), "{}: scan needs a road to stand on (world.roads.loops >= 1)", scenario.origin);
     let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
     let camera = CameraModel::from_spec(&spec.sensors.camera);
-    let pose = road_pose(&world, &lidar, s_m);
+    let k = (s_m.max(0.0) / sim::road::ROAD_SAMPLE_M) as usize;
+    let pose = world.pose_on_road(k, lidar.base_from_lidar.translation.z).context("scan needs a road")?;
 
     let start = Instant::now();
     let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);

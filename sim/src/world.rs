@@ -229,6 +229,18 @@ impl World {
         })
     }
 
+    /// An upright pose `height_m` above the first road at centreline sample `k` (wrapping),
+    /// heading along the road, nudged a few millimetres off the grid lines as a real pose is.
+    /// `None` without roads.
+    pub fn pose_on_road(&self, k: usize, height_m: f32) -> Option<Pose> {
+        let road = self.roads.first()?;
+        let n = road.centreline.len();
+        let (a, b) = (road.centreline[k % n], road.centreline[(k + 1) % n]);
+        let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+        let (x, y) = (a[0] + 0.0031, a[1] + 0.0027);
+        Some(Pose::from_parts(Vector::new(x, y, self.height_at_clamped(x, y) + height_m), Rot3::from_rotation_z(yaw)))
+    }
+
     /// Ground height, clamped to the world's edge.
     pub fn height_at_clamped(&self, x: f32, y: f32) -> f32 {
         let (lo, hi) = self.grid.bounds();

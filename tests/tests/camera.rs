@@ -1,16 +1,11 @@
 //! End-to-end tests of the camera: calibration against the LiDAR, determinism, labels.
 
-use parry3d::math::{Pose, Rot3, Vector};
+use parry3d::math::Pose;
 use sim::lidar_scan::cast_scan;
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scenario, World};
 
 fn road_pose(world: &World, k: usize, height_m: f32) -> Pose {
-    let road = &world.roads[0];
-    let n = road.centreline.len();
-    let (a, b) = (road.centreline[k % n], road.centreline[(k + 1) % n]);
-    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
-    let (x, y) = (a[0] + 0.0031, a[1] + 0.0027);
-    Pose::from_parts(Vector::new(x, y, world.height_at_clamped(x, y) + height_m), Rot3::from_rotation_z(yaw))
+    world.pose_on_road(k, height_m).expect("a road")
 }
 
 /// Eq. 1 with K and T from `sim`: every LiDAR point the depth image shows unoccluded lands on a
