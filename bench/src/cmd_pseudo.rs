@@ -12,6 +12,7 @@ use serde::Serialize;
 use sim::{BevGrid, Class, UNKNOWN_LABEL};
 use ufo::audit::{Audit, AuditReport};
 use ufo::pseudo::{aggregate_all, label_points, label_points_exact, LabelledPoints, PseudoConfig};
+use ufo::seg2d::{resize_label, resize_rgb, segment, train, ColourClassifier, SegNet, SegSample, SegTrainConfig};
 use ufo::Segmenter;
 
 use crate::png;
@@ -48,7 +49,77 @@ fn bev_image(grid: &BevGrid, values: &[u8]) -> RgbImage {
     })
 }
 
-pub fn run(input: &Path, out: &Path, segmenter: Segmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
+/// How images are segmented.
+pub enum ImageSegmenter {
+    /// No training: exact or noisy-oracle.
+    Oracle(Segmenter),
+    /// The segmentation network, trained on the `train_*` recordings.
+    Network(Box<SegNet>, SegTrainConfig),
+}
+
+impl ImageSegmenter {
+    fn segment(&self, f: &sim::Frame) -> Vec<u8> {
+        match self {
+            ImageSegmenter::Oracle(s) => s.segment(&f.image.label, f.image.width, f.image.height, f.index as u64),
+            ImageSegmenter::Network(model, cfg) => segment(model, cfg, &f.image.rgb, f.image.width as usize, f.image.height as usize),
+        }
+    }
+}
+
+/// What training the network gave (also in `segmentation.json`).
+#[derive(Debug, Serialize)]
+pub struct SegmentationReport {
+    pub training_images: usize,
+    pub training_secs: f64,
+    pub first_loss: f32,
+    pub last_loss: f32,
+    /// On the evaluation recordings (never trained on): network and per-pixel colour classifier.
+    pub held_out_mean_iou: Option<f64>,
+    pub held_out_accuracy: Option<f64>,
+    pub colour_classifier_mean_iou: Option<f64>,
+    pub colour_classifier_accuracy: Option<f64>,
+}
+
+/// Trains the segmentation network on the `train_*` recordings and scores it on the others.
+pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(ImageSegmenter, SegmentationReport)> {
+    let files = recordings(input)?;
+    let is_train = |p: &PathBuf| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with("train"));
+    let mut samples = Vec::new();
+    for file in files.iter().filter(|p| is_train(p)) {
+        for f in sim::record_mcap::read(file)?.iter().step_by(2) {
+            let (w, h) = (f.image.width as usize, f.image.height as usize);
+            samples.push(SegSample { rgb: resize_rgb(&f.image.rgb, w, h, cfg.width, cfg.height), label: resize_label(&f.image.label, w, h, cfg.width, cfg.height) });
+        }
+    }
+    anyhow::ensure!(!samples.is_empty(), "{}: no train_* recordings to train the segmentation network on", input.display());
+    eprintln!("training the segmentation network on {} images ({} steps of {})...", samples.len(), cfg.steps, cfg.batch);
+    let start = Instant::now();
+    let (model, losses) = train(&samples, &cfg);
+    let training_secs = start.elapsed().as_secs_f64();
+    let colour = ColourClassifier::fit(&samples);
+    let (mut net, mut base) = (ufo::ConfusionMatrix::default(), ufo::ConfusionMatrix::default());
+    for file in files.iter().filter(|p| !is_train(p)) {
+        for f in sim::record_mcap::read(file)?.iter().step_by(5) {
+            net.add(&f.image.label, &segment(&model, &cfg, &f.image.rgb, f.image.width as usize, f.image.height as usize));
+            base.add(&f.image.label, &colour.segment(&f.image.rgb));
+        }
+    }
+    let report = SegmentationReport {
+        training_images: samples.len(),
+        training_secs,
+        first_loss: losses.first().copied().unwrap_or(f32::NAN),
+        last_loss: losses.last().copied().unwrap_or(f32::NAN),
+        held_out_mean_iou: net.mean_iou(),
+        held_out_accuracy: net.overall_accuracy(),
+        colour_classifier_mean_iou: base.mean_iou(),
+        colour_classifier_accuracy: base.overall_accuracy(),
+    };
+    std::fs::create_dir_all(out)?;
+    png::write_atomic(&out.join("segmentation.json"), &serde_json::to_string_pretty(&report)?)?;
+    Ok((ImageSegmenter::Network(Box::new(model), cfg), report))
+}
+
+pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let mut results = Vec::new();
     for file in recordings(input)? {
@@ -64,7 +135,7 @@ pub fn run(input: &Path, out: &Path, segmenter: Segmenter, grid: Option<BevGrid>
         let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         for f in &frames {
-            let seg = segmenter.segment(&f.image.label, f.image.width, f.image.height, f.index as u64);
+            let seg = segmenter.segment(f);
             points.push(label_points(f, &cfg, &seg));
             exact_points.push(label_points_exact(f, &cfg));
             bar.inc(1);

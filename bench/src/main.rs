@@ -72,9 +72,14 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// Segmenter: `exact` (the exact label image) or `oracle` (the noisy oracle).
+        /// Segmenter: `oracle` (the noisy oracle), `exact` (the exact label image) or
+        /// `network` (trained here on the train_* recordings; it does not beat a colour
+        /// classifier yet).
         #[arg(long, default_value = "oracle")]
         segmenter: String,
+        /// Training steps of the segmentation network.
+        #[arg(long, default_value_t = 300)]
+        seg_steps: usize,
         /// Noise of the oracle, in [0, 1].
         #[arg(long, default_value_t = 0.2)]
         noise: f32,
@@ -127,14 +132,25 @@ fn run(cli: Cli) -> Result<()> {
             let summary = cmd_simulate::run(&scenario, &out, rellis)?;
             cmd_simulate::print(&summary, &out);
         }
-        Command::PseudoLabel { recordings, out, segmenter, noise } => {
+        Command::PseudoLabel { recordings, out, segmenter, noise, seg_steps } => {
             anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
             let segmenter = match segmenter.as_str() {
-                "exact" => ufo::Segmenter::Exact,
-                "oracle" => ufo::Segmenter::NoisyOracle { noise, seed: 1 },
-                other => anyhow::bail!("--segmenter {other}: expected `exact` or `oracle` (the trained network is not built yet)"),
+                "exact" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::Exact),
+                "oracle" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed: 1 }),
+                "network" => {
+                    let cfg = ufo::seg2d::SegTrainConfig { steps: seg_steps, ..ufo::seg2d::SegTrainConfig::lean() };
+                    let (seg, report) = cmd_pseudo::train_network(&recordings, &out, cfg)?;
+                    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}%", 100.0 * v));
+                    println!(
+                        "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {} (accuracy {}), colour classifier mIoU {} (accuracy {})",
+                        report.training_images, report.training_secs, report.first_loss, report.last_loss,
+                        pct(report.held_out_mean_iou), pct(report.held_out_accuracy), pct(report.colour_classifier_mean_iou), pct(report.colour_classifier_accuracy)
+                    );
+                    seg
+                }
+                other => anyhow::bail!("--segmenter {other}: expected `network`, `exact` or `oracle`"),
             };
-            let results = cmd_pseudo::run(&recordings, &out, segmenter, None)?;
+            let results = cmd_pseudo::run(&recordings, &out, &segmenter, None)?;
             cmd_pseudo::print(&results, &out);
         }
         Command::Check { scenario } => {

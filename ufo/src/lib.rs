@@ -5,6 +5,7 @@
 pub mod audit;
 pub mod metrics;
 pub mod pseudo;
+pub mod seg2d;
 pub mod segment;
 
 pub use metrics::ConfusionMatrix;

@@ -1,0 +1,46 @@
+//! The image segmentation network learns (its loss falls) and is scored beside a per-pixel
+//! colour classifier on held-out frames of another trajectory. It does not beat that
+//! classifier yet (see `ufo/src/seg2d.rs`), so the comparison is printed, not asserted.
+
+use sim::drive::routes;
+use sim::simulate::Simulator;
+use sim::{Scenario, World};
+use ufo::seg2d::{resize_label, resize_rgb, segment, train, ColourClassifier, SegSample, SegTrainConfig};
+use ufo::ConfusionMatrix;
+
+#[test]
+fn the_network_learns_and_is_scored_against_a_colour_classifier() {
+    let mut scenario = Scenario::embedded_ci();
+    scenario.spec.drive.frames = 20;
+    let world = World::generate(&scenario.spec.world);
+    let mut sim = Simulator::new(&world, &scenario.spec).expect("a graphics adapter");
+    let (train_routes, eval_routes) = routes(2, 1);
+    let cfg = SegTrainConfig { width: 160, height: 100, steps: 250, batch: 4, learning_rate: 3e-3, seed: 7 };
+    let sample = |f: &sim::Frame| SegSample {
+        rgb: resize_rgb(&f.image.rgb, f.image.width as usize, f.image.height as usize, cfg.width, cfg.height),
+        label: resize_label(&f.image.label, f.image.width as usize, f.image.height as usize, cfg.width, cfg.height),
+    };
+    let mut training = Vec::new();
+    for (k, r) in train_routes.iter().enumerate() {
+        let d = sim.drive(*r, k as u64);
+        for i in 0..d.frames.len() {
+            training.push(sample(&sim.frame(&d, i, k as u64).expect("frame")));
+        }
+    }
+    let d = sim.drive(eval_routes[0], 9);
+    let held_out: Vec<sim::Frame> = (0..d.frames.len()).step_by(4).map(|i| sim.frame(&d, i, 9).expect("frame")).collect();
+    let (model, losses) = train(&training, &cfg);
+    let first: f32 = losses[..10].iter().sum::<f32>() / 10.0;
+    let last: f32 = losses[losses.len() - 10..].iter().sum::<f32>() / 10.0;
+    assert!(last < 0.6 * first, "the loss falls: {first} -> {last}");
+    let colour = ColourClassifier::fit(&training);
+    let (mut net, mut base) = (ConfusionMatrix::default(), ConfusionMatrix::default());
+    for f in &held_out {
+        let (w, h) = (f.image.width as usize, f.image.height as usize);
+        net.add(&f.image.label, &segment(&model, &cfg, &f.image.rgb, w, h));
+        base.add(&f.image.label, &colour.segment(&f.image.rgb));
+    }
+    let (miou_net, miou_colour) = (net.mean_iou().expect("net"), base.mean_iou().expect("colour"));
+    eprintln!("held-out mIoU: network {miou_net:.3}, colour classifier {miou_colour:.3}; accuracy {:.3} vs {:.3}", net.overall_accuracy().unwrap_or(0.0), base.overall_accuracy().unwrap_or(0.0));
+    assert!(miou_net > 0.2 && miou_colour > 0.2, "both segment more than one class: {miou_net} {miou_colour}");
+}
