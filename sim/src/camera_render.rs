@@ -218,7 +218,7 @@ impl CameraRenderer {
         let targets = [
             Some(wgpu::ColorTargetState { format: wgpu::TextureFormat::Rgba8Unorm, blend: None, write_mask: wgpu::ColorWrites::ALL }),
             Some(wgpu::ColorTargetState { format: wgpu::TextureFormat::R8Uint, blend: None, write_mask: wgpu::ColorWrites::ALL }),
-            Some(wgpu::ColorTargetState { format: wgpu::TextureFormat::R32Float, blend: None, write_mask: wgpu::ColorWrites::ALL }),
+            Some(wgpu::ColorTargetState { format: wgpu::TextureFormat::R32Uint, blend: None, write_mask: wgpu::ColorWrites::ALL }),
         ];
         let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Uint32];
         let make = |vs: &str, fs: &str, buffers: &[Option<wgpu::VertexBufferLayout>], depth_write: bool, compare: wgpu::CompareFunction| {
@@ -276,7 +276,7 @@ impl CameraRenderer {
         };
         let color = target(wgpu::TextureFormat::Rgba8Unorm, 4, "rgb");
         let label = target(wgpu::TextureFormat::R8Uint, 1, "label");
-        let depth_out = target(wgpu::TextureFormat::R32Float, 4, "depth");
+        let depth_out = target(wgpu::TextureFormat::R32Uint, 4, "depth");
         let depth = device
             .create_texture(&wgpu::TextureDescriptor {
                 label: Some("z-buffer"),

@@ -50,7 +50,8 @@ fn vs_main(v: VsIn) -> VsOut {
 struct FsOut {
     @location(0) rgb: vec4<f32>,
     @location(1) class_id: u32,
-    @location(2) depth: f32,
+    // Metric depth as the bits of an f32 (R32Uint is renderable on GL ES too; R32Float is not).
+    @location(2) depth: u32,
 };
 
 // ---- procedural noise ----
@@ -193,7 +194,7 @@ fn fs_main(in: VsOut) -> FsOut {
     var out: FsOut;
     out.rgb = vec4<f32>(clamp(color, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
     out.class_id = class_id;
-    out.depth = in.depth;
+    out.depth = bitcast<u32>(in.depth);
     return out;
 }
 
@@ -223,6 +224,6 @@ fn fs_sky(in: SkyOut) -> FsOut {
     var out: FsOut;
     out.rgb = vec4<f32>(sky_color(dir), 1.0);
     out.class_id = 0u;
-    out.depth = 0.0;
+    out.depth = 0u;
     return out;
 }
