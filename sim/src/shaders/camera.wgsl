@@ -94,22 +94,27 @@ fn albedo(material: u32, w: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
     let mid = value_noise(p * 1.3 + 7.7);
     let hi = value_noise(p * 9.0);
     switch material {
-        case 1u: { // road: gravel
-            return mix(vec3<f32>(0.42, 0.40, 0.37), vec3<f32>(0.55, 0.52, 0.47), mid) * (0.85 + 0.3 * hi);
+        case 1u: { // road: gravel, dusty in places (towards dirt)
+            let gravel = mix(vec3<f32>(0.42, 0.40, 0.37), vec3<f32>(0.55, 0.52, 0.47), mid);
+            return mix(gravel, vec3<f32>(0.44, 0.35, 0.25), 0.5 * smoothstep(0.35, 0.8, lo)) * (0.85 + 0.3 * hi);
         }
         case 2u: { // grass: several shades, dry patches
             let green = mix(vec3<f32>(0.16, 0.34, 0.08), vec3<f32>(0.30, 0.46, 0.14), lo);
             let dry = vec3<f32>(0.45, 0.44, 0.22);
-            return mix(green, dry, smoothstep(0.55, 0.8, mid) * 0.6) * (0.75 + 0.5 * hi);
+            // Dry patches go straw and brown, close to dirt.
+            return mix(green, dry, smoothstep(0.45, 0.8, mid) * 0.85) * (0.75 + 0.5 * hi);
         }
         case 3u: { // dirt and mud
             let dirt = vec3<f32>(0.44, 0.33, 0.22);
             let mud = vec3<f32>(0.28, 0.21, 0.15);
-            return mix(dirt, mud, smoothstep(0.4, 0.7, lo)) * (0.8 + 0.35 * mid) * (0.9 + 0.2 * hi);
+            let moss = vec3<f32>(0.30, 0.33, 0.16);
+            let soil = mix(dirt, mud, smoothstep(0.4, 0.7, lo));
+            return mix(soil, moss, 0.45 * smoothstep(0.55, 0.9, mid)) * (0.8 + 0.35 * mid) * (0.9 + 0.2 * hi);
         }
         case 5u: { // rubble: grey-brown broken stone
             let stone = mix(vec3<f32>(0.40, 0.36, 0.31), vec3<f32>(0.52, 0.50, 0.47), value_noise(p * 4.0));
-            return stone * (0.7 + 0.5 * hi);
+            // Earth between the stones, like dirt.
+            return mix(stone, vec3<f32>(0.42, 0.32, 0.22), 0.4 * smoothstep(0.3, 0.7, mid)) * (0.7 + 0.5 * hi);
         }
         case 6u: { // void: leaf litter and debris
             return mix(vec3<f32>(0.30, 0.24, 0.16), vec3<f32>(0.22, 0.20, 0.14), mid) * (0.8 + 0.3 * hi);
@@ -184,7 +189,9 @@ fn fs_main(in: VsOut) -> FsOut {
         color = mix(water, sky_color(r), clamp(fresnel + 0.25, 0.0, 1.0));
     } else {
         let a = albedo(material, in.world, n);
-        let sun = max(dot(n, frame.sun_dir.xyz), 0.0);
+        // Cloud shadows drifting over the land: the same class is bright here, dim there.
+        let cloud = 0.55 + 0.55 * value_noise(in.world.xy * 0.025 + 3.1);
+        let sun = max(dot(n, frame.sun_dir.xyz), 0.0) * cloud;
         let sky = 0.35 + 0.15 * n.z;
         color = a * (sky + 0.85 * sun);
     }
