@@ -12,7 +12,8 @@ use serde::Serialize;
 use sim::{BevGrid, Class, UNKNOWN_LABEL};
 use ufo::audit::{Audit, AuditReport};
 use ufo::pseudo::{aggregate_all, label_points, label_points_exact, LabelledPoints, PseudoConfig};
-use ufo::seg2d::{resize_label, resize_rgb, segment, train, ColourClassifier, SegNet, SegSample, SegTrainConfig};
+use ufo::seg2d::{one_hot_features, resize_label, resize_rgb, segment, segment_with_features, train, ColourClassifier, SegNet, SegSample, SegTrainConfig};
+use ufo::voxel::FeatureMap;
 use ufo::Segmenter;
 
 use crate::png;
@@ -41,7 +42,7 @@ pub fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-fn bev_image(grid: &BevGrid, values: &[u8]) -> RgbImage {
+pub fn bev_image(grid: &BevGrid, values: &[u8]) -> RgbImage {
     let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
     RgbImage::from_fn(cols, rows, |x, y| {
         let v = values[((rows - 1 - y) * cols + (cols - 1 - x)) as usize];
@@ -57,12 +58,73 @@ pub enum ImageSegmenter {
     Network(Box<SegNet>, SegTrainConfig),
 }
 
+/// What `segmenter.json` records, so that `train` and `predict` rebuild the same segmenter.
+#[derive(Debug, Serialize, serde::Deserialize)]
+struct SegmenterFile {
+    /// `exact`, `oracle` or `network` (weights in `segnet.safetensors`).
+    kind: String,
+    noise: f32,
+    seed: u64,
+    width: usize,
+    height: usize,
+}
+
 impl ImageSegmenter {
-    fn segment(&self, f: &sim::Frame) -> Vec<u8> {
+    pub fn segment(&self, f: &sim::Frame) -> Vec<u8> {
         match self {
             ImageSegmenter::Oracle(s) => s.segment(&f.image.label, f.image.width, f.image.height, f.index as u64),
             ImageSegmenter::Network(model, cfg) => segment(model, cfg, &f.image.rgb, f.image.width as usize, f.image.height as usize),
         }
+    }
+
+    /// The image features the fusion network samples: the network's penultimate feature map,
+    /// or one-hot labels of an oracle segmentation at 80 x 50.
+    pub fn features(&self, f: &sim::Frame) -> FeatureMap {
+        let (w, h) = (f.image.width as usize, f.image.height as usize);
+        match self {
+            ImageSegmenter::Oracle(_) => one_hot_features(&self.segment(f), w, h, 80, 50),
+            ImageSegmenter::Network(model, cfg) => segment_with_features(model, cfg, &f.image.rgb, w, h).1,
+        }
+    }
+
+    /// Channels of [`ImageSegmenter::features`].
+    pub fn feature_channels(&self) -> usize {
+        match self {
+            ImageSegmenter::Oracle(_) => Class::COUNT,
+            ImageSegmenter::Network(..) => ufo::seg2d::FEATURE_CHANNELS,
+        }
+    }
+
+    /// Writes `segmenter.json` (and `segnet.safetensors` for the network) into `dir`.
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let file = match self {
+            ImageSegmenter::Oracle(ufo::Segmenter::Exact) => SegmenterFile { kind: "exact".into(), noise: 0.0, seed: 0, width: 0, height: 0 },
+            ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed }) => {
+                SegmenterFile { kind: "oracle".into(), noise: *noise, seed: *seed, width: 0, height: 0 }
+            }
+            ImageSegmenter::Network(model, cfg) => {
+                ufo::train::save_weights(model.as_ref(), &dir.join("segnet.safetensors"))?;
+                SegmenterFile { kind: "network".into(), noise: 0.0, seed: cfg.seed, width: cfg.width, height: cfg.height }
+            }
+        };
+        png::write_atomic(&dir.join("segmenter.json"), &serde_json::to_string_pretty(&file)?)
+    }
+
+    /// Reads what [`ImageSegmenter::save`] wrote.
+    pub fn load(dir: &Path) -> Result<ImageSegmenter> {
+        let path = dir.join("segmenter.json");
+        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {} (run `ufo-bench pseudo-label` first)", path.display()))?;
+        let file: SegmenterFile = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+        Ok(match file.kind.as_str() {
+            "exact" => ImageSegmenter::Oracle(ufo::Segmenter::Exact),
+            "oracle" => ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise: file.noise, seed: file.seed }),
+            "network" => {
+                let cfg = SegTrainConfig { width: file.width, height: file.height, seed: file.seed, ..SegTrainConfig::lean() };
+                let model = ufo::train::load_weights(SegNet::new(&burn::prelude::Device::flex()), &dir.join("segnet.safetensors"))?;
+                ImageSegmenter::Network(Box::new(model), cfg)
+            }
+            other => anyhow::bail!("{}: field `kind` = {other:?}: expected \"exact\", \"oracle\" or \"network\"", path.display()),
+        })
     }
 }
 
@@ -121,6 +183,7 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
 
 pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    segmenter.save(out)?;
     let mut results = Vec::new();
     for file in recordings(input)? {
         let name = file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -149,6 +212,7 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
         let mut audit = Audit::default();
         let seq_dir = out.join(&name);
         std::fs::create_dir_all(&seq_dir)?;
+        ufo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
         for (k, f) in frames.iter().enumerate() {
             let Some(truth) = &f.bev_truth else { continue };
             anyhow::ensure!(truth.grid == grid, "{}: frame {k}: the recorded truth grid differs from the pseudo-label grid", file.display());

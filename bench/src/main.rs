@@ -3,13 +3,15 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use sim::Scenario;
 
 mod cmd_pseudo;
+mod cmd_run;
 mod cmd_scan;
 mod cmd_simulate;
+mod cmd_train;
 mod cmd_world;
 mod png;
 
@@ -24,13 +26,17 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Run every stage this build has on a scenario (default: the embedded default scenario).
+    /// The whole job on a scenario (default: the embedded default scenario): simulate, train
+    /// the segmentation network, pseudo-labels and their audit, train UFO and the LiDAR-only
+    /// baseline, predict the evaluation sequences, score against pseudo and exact truth.
     Run {
         /// Scenario file (`scenarios/*.toml`); the embedded default when left out.
         scenario: Option<PathBuf>,
         /// Output folder; default `runs/NAME`.
         #[arg(long)]
         out: Option<PathBuf>,
+        #[command(flatten)]
+        options: RunOptions,
     },
     /// Generate a scenario's world and write PNGs of its class map and relief.
     World {
@@ -84,11 +90,99 @@ enum Command {
         #[arg(long, default_value_t = 0.2)]
         noise: f32,
     },
+    /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
+    /// from OUT/checkpoint when interrupted).
+    Train {
+        /// A `simulate` output folder (or a folder of .mcap files).
+        recordings: PathBuf,
+        /// The `pseudo-label` output folder (labels and the segmenter).
+        #[arg(long)]
+        labels: PathBuf,
+        /// Output folder for the model.
+        #[arg(long)]
+        out: PathBuf,
+        /// ufo, lidar_only, early_fusion, no_attention or no_multiscale.
+        #[arg(long, default_value = "ufo")]
+        variant: String,
+        /// Plain cross-entropy instead of Eq. 5.
+        #[arg(long)]
+        plain_loss: bool,
+        /// Epochs (default: the preset's).
+        #[arg(long)]
+        epochs: Option<usize>,
+        /// Use every n-th training frame.
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+    },
+    /// Predict the eval_* recordings with a trained model, from one scan and one image per
+    /// frame, and score against the pseudo truth and the exact truth.
+    Predict {
+        /// A `simulate` output folder (or a folder of .mcap files).
+        recordings: PathBuf,
+        /// The `pseudo-label` output folder.
+        #[arg(long)]
+        labels: PathBuf,
+        /// The `train` output folder.
+        #[arg(long)]
+        model: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
         /// Scenario file.
         scenario: PathBuf,
     },
+}
+
+/// Options of `run`.
+#[derive(clap::Args, Debug, Clone)]
+struct RunOptions {
+    /// Segmenter of the pseudo-labels and source of image features: `network` (trained here),
+    /// `oracle` (noisy oracle) or `exact`.
+    #[arg(long, default_value = "network")]
+    segmenter: String,
+    /// Noise of the oracle segmenter, in [0, 1].
+    #[arg(long, default_value_t = 0.2)]
+    noise: f32,
+    /// Training steps of the segmentation network.
+    #[arg(long, default_value_t = 300)]
+    seg_steps: usize,
+    /// Fusion-network epochs. 1 by default so that the default scenario finishes in about
+    /// 10 minutes on 2 cores; the paper trains 30.
+    #[arg(long, default_value_t = 1)]
+    epochs: usize,
+    /// Train on every n-th frame of the training sequences.
+    #[arg(long, default_value_t = 10)]
+    train_stride: usize,
+    /// Predict every n-th frame of the evaluation sequences.
+    #[arg(long, default_value_t = 2)]
+    eval_stride: usize,
+}
+
+fn segmenter(recordings: &std::path::Path, out: &std::path::Path, kind: &str, noise: f32, seg_steps: usize) -> Result<cmd_pseudo::ImageSegmenter> {
+    anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
+    Ok(match kind {
+        "exact" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::Exact),
+        "oracle" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed: 1 }),
+        "network" => {
+            let cfg = ufo::seg2d::SegTrainConfig { steps: seg_steps, ..ufo::seg2d::SegTrainConfig::lean() };
+            let (seg, report) = cmd_pseudo::train_network(recordings, out, cfg)?;
+            let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}%", 100.0 * v));
+            println!(
+                "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {} (accuracy {}), colour classifier mIoU {} (accuracy {})",
+                report.training_images, report.training_secs, report.first_loss, report.last_loss,
+                pct(report.held_out_mean_iou), pct(report.held_out_accuracy), pct(report.colour_classifier_mean_iou), pct(report.colour_classifier_accuracy)
+            );
+            seg
+        }
+        other => anyhow::bail!("--segmenter {other}: expected `network`, `exact` or `oracle`"),
+    })
+}
+
+fn variant(name: &str) -> Result<ufo::network::Variant> {
+    ufo::network::Variant::parse(name).with_context(|| format!("--variant {name}: expected one of ufo, lidar_only, early_fusion, no_attention, no_multiscale"))
 }
 
 fn load(path: &Option<PathBuf>) -> Result<Scenario> {
@@ -99,20 +193,15 @@ fn load(path: &Option<PathBuf>) -> Result<Scenario> {
 }
 
 fn run(cli: Cli) -> Result<()> {
-    match cli.command.unwrap_or(Command::Run { scenario: None, out: None }) {
-        Command::Run { scenario, out } => {
+    let default_run = || {
+        let cli = Cli::parse_from(["ufo-bench", "run"]);
+        cli.command.expect("run")
+    };
+    match cli.command.unwrap_or_else(default_run) {
+        Command::Run { scenario, out, options } => {
             let scenario = load(&scenario)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
-            std::fs::create_dir_all(&out)?;
-            png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
-            let world_dir = out.join("world");
-            let (_, summary) = cmd_world::run(&scenario, &world_dir)?;
-            cmd_world::print(&summary, &world_dir);
-            let scan_dir = out.join("scan");
-            let summary = cmd_scan::run(&scenario, &scan_dir, 0.0)?;
-            cmd_scan::print(&summary, &scan_dir);
-            println!("stages in this build: world, sensors (scan). `ufo-bench simulate` drives and records the sequences; pseudo-labels, the fusion network and scoring are not built yet.");
-            println!("resolved scenario: {}", out.join("scenario.toml").display());
+            cmd_run::run(&scenario, &out, &options)?;
         }
         Command::World { scenario, out } => {
             let scenario = load(&scenario)?;
@@ -132,26 +221,32 @@ fn run(cli: Cli) -> Result<()> {
             let summary = cmd_simulate::run(&scenario, &out, rellis)?;
             cmd_simulate::print(&summary, &out);
         }
-        Command::PseudoLabel { recordings, out, segmenter, noise, seg_steps } => {
-            anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
-            let segmenter = match segmenter.as_str() {
-                "exact" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::Exact),
-                "oracle" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed: 1 }),
-                "network" => {
-                    let cfg = ufo::seg2d::SegTrainConfig { steps: seg_steps, ..ufo::seg2d::SegTrainConfig::lean() };
-                    let (seg, report) = cmd_pseudo::train_network(&recordings, &out, cfg)?;
-                    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}%", 100.0 * v));
-                    println!(
-                        "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {} (accuracy {}), colour classifier mIoU {} (accuracy {})",
-                        report.training_images, report.training_secs, report.first_loss, report.last_loss,
-                        pct(report.held_out_mean_iou), pct(report.held_out_accuracy), pct(report.colour_classifier_mean_iou), pct(report.colour_classifier_accuracy)
-                    );
-                    seg
-                }
-                other => anyhow::bail!("--segmenter {other}: expected `network`, `exact` or `oracle`"),
-            };
-            let results = cmd_pseudo::run(&recordings, &out, &segmenter, None)?;
+        Command::PseudoLabel { recordings, out, segmenter: kind, noise, seg_steps } => {
+            let seg = segmenter(&recordings, &out, &kind, noise, seg_steps)?;
+            let results = cmd_pseudo::run(&recordings, &out, &seg, None)?;
             cmd_pseudo::print(&results, &out);
+        }
+        Command::Train { recordings, labels, out, variant: name, plain_loss, epochs, stride } => {
+            let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
+            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, "train", stride)?;
+            let opt = cmd_train::TrainOptions { variant: variant(&name)?, uncertainty_weighted: !plain_loss, epochs };
+            let s = cmd_train::train_on(&frames, &grid, &seg, &out, &opt)?;
+            println!(
+                "trained {} on {} frames: {} steps in {:.0} s, loss {:.3} -> {:.3}; model in {}",
+                name, s.frames, s.report.steps, s.report.secs,
+                s.report.losses.first().copied().unwrap_or(f32::NAN), s.report.losses.last().copied().unwrap_or(f32::NAN), out.display()
+            );
+        }
+        Command::Predict { recordings, labels, model, out } => {
+            let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
+            let net = cmd_train::load_model(&model)?;
+            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, "eval", 1)?;
+            let s = cmd_train::predict_on(&frames, &grid, &net, net.config.variant.name(), &out)?;
+            print!("{}", cmd_train::table(&[&s]));
+            for l in &s.latency {
+                println!("{:>16}: median {:.1} ms, p99 {:.1} ms", l.stage, l.median_ms, l.p99_ms);
+            }
+            println!("predictions and predict.json in {}", out.display());
         }
         Command::Check { scenario } => {
             let scenario = Scenario::load(&scenario)?;

@@ -12,7 +12,7 @@ use crate::world::World;
 /// A BEV grid in the LiDAR frame. Cell (row, col) covers
 /// x in [x_min + row * cell, x_min + (row + 1) * cell) and y likewise with col: rows run
 /// forward (x), columns to the left (y). Arrays over it are row-major (`row * cols + col`).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BevGrid {
     pub x_min_m: f32,
     pub x_max_m: f32,

@@ -1,12 +1,18 @@
 //! `ufo`: the UFO pipeline of `../shared/paper/ufo.tex` on recordings: image segmentation,
-//! pseudo-labels with uncertainty (Eq. 1-4), their audit against exact truth, and the metrics.
-//! The fusion network and its training (issue 6) are not built yet.
+//! pseudo-labels with uncertainty (Eq. 1-4), their audit against exact truth, the fusion
+//! network (sparse 3D U-Nets with attentive fusion, BEV compression, 2D U-Net), its
+//! uncertainty-weighted training (Eq. 5) and the metrics.
 
 pub mod audit;
+pub mod labels;
 pub mod metrics;
+pub mod network;
 pub mod pseudo;
 pub mod seg2d;
 pub mod segment;
+pub mod sparse;
+pub mod train;
+pub mod voxel;
 
 pub use metrics::ConfusionMatrix;
 pub use pseudo::{PseudoConfig, PseudoLabels};

@@ -27,7 +27,7 @@ pub struct ConvBnRelu {
 }
 
 impl ConvBnRelu {
-    fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, dilation: usize, device: &Device) -> Self {
+    pub(crate) fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, dilation: usize, device: &Device) -> Self {
         let conv = Conv2dConfig::new([c_in, c_out], [kernel, kernel])
             .with_stride([stride, stride])
             .with_dilation([dilation, dilation])
@@ -36,7 +36,7 @@ impl ConvBnRelu {
         ConvBnRelu { conv, bn: BatchNormConfig::new(c_out).init(device) }
     }
 
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    pub(crate) fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let y = self.conv.forward(x);
         relu(if USE_BATCH_NORM { self.bn.forward(y) } else { y })
     }
@@ -211,6 +211,39 @@ pub fn segment(model: &SegNet, cfg: &SegTrainConfig, rgb: &[u8], width: usize, h
     let classes = logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("argmax data");
     let small: Vec<u8> = classes.iter().map(|&c| c as u8).collect();
     resize_label(&small, cfg.width, cfg.height, width, height)
+}
+
+/// Segments one image and returns the penultimate feature map as well (`[h/2, w/2, 32]` of the
+/// network's input size), for the fusion network's image stream.
+pub fn segment_with_features(model: &SegNet, cfg: &SegTrainConfig, rgb: &[u8], width: usize, height: usize) -> (Vec<u8>, crate::voxel::FeatureMap) {
+    let device = Device::flex();
+    let sample = SegSample { rgb: resize_rgb(rgb, width, height, cfg.width, cfg.height), label: Vec::new() };
+    let (logits, features) = model.forward(input_tensor(&[&sample], cfg.width, cfg.height, &device));
+    let classes = logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("argmax data");
+    let small: Vec<u8> = classes.iter().map(|&c| c as u8).collect();
+    let [_, c, fh, fw] = features.dims();
+    let chw = features.into_data().try_into_vec::<f32>().expect("feature data");
+    let mut hwc = vec![0.0f32; c * fh * fw];
+    for ch in 0..c {
+        for p in 0..fh * fw {
+            hwc[p * c + ch] = chw[ch * fh * fw + p];
+        }
+    }
+    (resize_label(&small, cfg.width, cfg.height, width, height), crate::voxel::FeatureMap { width: fw, height: fh, channels: c, data: hwc })
+}
+
+/// One-hot features of a label image, at `w x h` (nearest): the image features an oracle
+/// segmenter gives the fusion network.
+pub fn one_hot_features(label: &[u8], width: usize, height: usize, w: usize, h: usize) -> crate::voxel::FeatureMap {
+    let small = resize_label(label, width, height, w, h);
+    let k = Class::COUNT;
+    let mut data = vec![0.0f32; w * h * k];
+    for (p, &l) in small.iter().enumerate() {
+        if (l as usize) < k {
+            data[p * k + l as usize] = 1.0;
+        }
+    }
+    crate::voxel::FeatureMap { width: w, height: h, channels: k, data }
 }
 
 /// A per-pixel colour classifier (the baseline the network must beat): the most frequent

@@ -1,0 +1,116 @@
+//! `ufo-bench run`: the whole job on one scenario, and its report.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::Result;
+use serde::Serialize;
+use sim::Scenario;
+use ufo::network::Variant;
+
+use crate::cmd_pseudo::{self, SequenceAudit};
+use crate::cmd_train::{self, PredictSummary, TrainOptions, TrainSummary};
+use crate::{cmd_simulate, png, RunOptions};
+
+/// `metrics.json`.
+#[derive(Serialize)]
+struct RunMetrics<'a> {
+    scenario: &'a str,
+    simulation_frames_per_s: f64,
+    pseudo_label_audit: &'a [SequenceAudit],
+    training: Vec<&'a TrainSummary>,
+    methods: Vec<&'a PredictSummary>,
+    stage_secs: Vec<(String, f64)>,
+}
+
+pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
+    let began = Instant::now();
+    let mut stages: Vec<(String, f64)> = Vec::new();
+    let mut lap = |name: &str, since: &mut Instant| {
+        stages.push((name.to_string(), since.elapsed().as_secs_f64()));
+        *since = Instant::now();
+    };
+    std::fs::create_dir_all(out)?;
+    png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
+    let mut t = Instant::now();
+
+    eprintln!("[1/5] simulate");
+    let sim = cmd_simulate::run(scenario, out, false)?;
+    cmd_simulate::print(&sim, out);
+    let frames: usize = sim.sequences.iter().map(|s| s.frames).sum();
+    let sim_secs = t.elapsed().as_secs_f64();
+    lap("simulate", &mut t);
+
+    eprintln!("[2/5] segmentation and pseudo-labels");
+    let pseudo_dir = out.join("pseudo");
+    let seg = crate::segmenter(out, &pseudo_dir, &opt.segmenter, opt.noise, opt.seg_steps)?;
+    let audit = cmd_pseudo::run(out, &pseudo_dir, &seg, None)?;
+    cmd_pseudo::print(&audit, &pseudo_dir);
+    lap("segmentation + pseudo-labels", &mut t);
+
+    eprintln!("[3/5] image features");
+    let (grid, train_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
+    let (_, eval_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
+    lap("image features", &mut t);
+
+    eprintln!("[4/5] train UFO and the LiDAR-only baseline");
+    let mut trained = Vec::new();
+    for variant in [Variant::Ufo, Variant::LidarOnly] {
+        let o = TrainOptions { variant, uncertainty_weighted: true, epochs: Some(opt.epochs) };
+        trained.push(cmd_train::train_on(&train_frames, &grid, &seg, &out.join("models").join(variant.name()), &o)?);
+    }
+    lap("train", &mut t);
+
+    eprintln!("[5/5] predict the evaluation sequences");
+    let mut predicted = Vec::new();
+    for variant in [Variant::Ufo, Variant::LidarOnly] {
+        let model = cmd_train::load_model(&out.join("models").join(variant.name()))?;
+        predicted.push(cmd_train::predict_on(&eval_frames, &grid, &model, variant.name(), &out.join("predictions").join(variant.name()))?);
+    }
+    lap("predict", &mut t);
+
+    let rows: Vec<&PredictSummary> = predicted.iter().collect();
+    let table = cmd_train::table(&rows);
+    let mut report = format!("# Run `{}`\n\n", scenario.name);
+    report.push_str(&format!(
+        "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames (every {}th), {} epoch(s); {} evaluation frames (every {}th).\n\n",
+        frames, frames as f64 / sim_secs.max(1e-9), opt.segmenter, train_frames.len(), opt.train_stride, opt.epochs, eval_frames.len(), opt.eval_stride
+    ));
+    report.push_str("## Table I: BEV terrain classification (%), against pseudo truth (the paper's protocol) and exact truth\n\n");
+    report.push_str(&table);
+    report.push_str("\nAcc = overall accuracy (sum TP / sum (TP + FP)); mean prec. = what BEVNet's code calls acc; n/a = class absent from truth and prediction.\n\n");
+    report.push_str("## Pseudo-label audit\n\n| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) |\n|---|---|---|---|---|---|\n");
+    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}", 100.0 * v));
+    for a in &audit {
+        let r = &a.audit;
+        report.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} |\n",
+            a.sequence, pct(r.accuracy_vs_exact_aggregated), pct(r.mean_iou_vs_exact_aggregated), pct(r.accuracy_vs_world), pct(r.mean_iou_vs_world),
+            r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}"))
+        ));
+    }
+    report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
+    for p in &predicted {
+        for l in &p.latency {
+            report.push_str(&format!("| {} | {} | {:.1} | {:.1} |\n", p.method, l.stage, l.median_ms, l.p99_ms));
+        }
+    }
+    report.push_str("\n## Stages\n\n");
+    for (name, secs) in &stages {
+        report.push_str(&format!("- {name}: {secs:.0} s\n"));
+    }
+    report.push_str(&format!("- total: {:.0} s\n", began.elapsed().as_secs_f64()));
+    png::write_atomic(&out.join("report.md"), &report)?;
+    let metrics = RunMetrics {
+        scenario: &scenario.name,
+        simulation_frames_per_s: frames as f64 / sim_secs.max(1e-9),
+        pseudo_label_audit: &audit,
+        training: trained.iter().collect(),
+        methods: rows.clone(),
+        stage_secs: stages.clone(),
+    };
+    png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
+    println!("{report}");
+    println!("run folder: {}", out.display());
+    Ok(())
+}

@@ -1,0 +1,302 @@
+//! The sparse engine against dense 3D convolution, the augmentations, the fusion network's
+//! ability to learn, checkpoints and resumption.
+
+use std::sync::Arc;
+
+use burn::prelude::*;
+use burn::tensor::module::conv3d;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::Distribution;
+use sim::scenario::PipelinePreset;
+use sim::UNKNOWN_LABEL;
+use ufo::network::{FusionNet, Geometry, NetConfig, Variant};
+use ufo::sparse::{sparse_conv, sparse_conv_composed, ActiveSet, Coord, Rulebook};
+use ufo::train::{cell_accuracy, load_weights, prepare, save_weights, train, TrainConfig, TrainSample};
+use ufo::voxel::{voxelise, Augment, FeatureMap, ScanInput};
+
+/// A random active set in an `n^3` grid (one batch) with about `fill` of the voxels.
+fn random_set(n: i32, fill: f32, seed: u64) -> ActiveSet {
+    let mut s = seed;
+    let mut coords = Vec::new();
+    for x in 0..n {
+        for y in 0..n {
+            for z in 0..n {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                if ((s >> 40) as f32 / (1u64 << 24) as f32) < fill {
+                    coords.push([0, x, y, z]);
+                }
+            }
+        }
+    }
+    ActiveSet::new(coords)
+}
+
+fn dense(set: &ActiveSet, feats: &[f32], c: usize, n: usize) -> Vec<f32> {
+    let mut d = vec![0.0f32; c * n * n * n];
+    for (i, co) in set.coords.iter().enumerate() {
+        for ch in 0..c {
+            d[((ch * n + co[1] as usize) * n + co[2] as usize) * n + co[3] as usize] = feats[i * c + ch];
+        }
+    }
+    d
+}
+
+fn at(d: &[f32], c: usize, n: usize, co: Coord, ch: usize) -> f32 {
+    let _ = c;
+    d[((ch * n + co[1] as usize) * n + co[2] as usize) * n + co[3] as usize]
+}
+
+/// Sparse conv and a dense conv3d with the same weights: outputs at the active sites and the
+/// gradients of a random linear loss, within 1e-4.
+fn compare_with_dense(strided: bool) {
+    let device = Device::flex().autodiff();
+    device.seed(3);
+    let (n, c_in, c_out) = (8usize, 3usize, 4usize);
+    let set = random_set(n as i32, 0.3, 11);
+    let (out_set, rules, k, kernel, stride, pad) = if strided {
+        let (coarse, r) = Rulebook::downsample(&set);
+        (coarse, r, 8, 2, 2, 0)
+    } else {
+        (set.clone(), Rulebook::submanifold(&set), 27, 3, 1, 1)
+    };
+    let rules = Arc::new(rules);
+    let feats: Vec<f32> = Tensor::<1>::random([set.len() * c_in], Distribution::Normal(0.0, 1.0), &device).into_data().try_to_vec::<f32>().unwrap();
+    let w: Vec<f32> = Tensor::<1>::random([k * c_in * c_out], Distribution::Normal(0.0, 0.5), &device).into_data().try_to_vec::<f32>().unwrap();
+    let no = out_set.len();
+    let r: Vec<f32> = Tensor::<1>::random([no * c_out], Distribution::Normal(0.0, 1.0), &device).into_data().try_to_vec::<f32>().unwrap();
+
+    // Sparse.
+    let x = Tensor::<2>::from_data(TensorData::new(feats.clone(), [set.len(), c_in]), &device).require_grad();
+    let wt = Tensor::<3>::from_data(TensorData::new(w.clone(), [k, c_in, c_out]), &device).require_grad();
+    let y = sparse_conv(x.clone(), wt.clone(), &rules);
+    let loss = (y.clone() * Tensor::<2>::from_data(TensorData::new(r.clone(), [no, c_out]), &device)).sum();
+    let grads = loss.backward();
+    let ys: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
+    let gx: Vec<f32> = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let gw: Vec<f32> = wt.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+
+    // The composed reference gives the same forward.
+    let composed: Vec<f32> = sparse_conv_composed(
+        Tensor::<2>::from_data(TensorData::new(feats.clone(), [set.len(), c_in]), &device),
+        Tensor::<3>::from_data(TensorData::new(w.clone(), [k, c_in, c_out]), &device),
+        &rules,
+    )
+    .into_data()
+    .try_to_vec::<f32>()
+    .unwrap();
+    for (a, b) in ys.iter().zip(&composed) {
+        assert!((a - b).abs() < 1e-4, "custom op {a} vs composed {b}");
+    }
+
+    // Dense: weight [c_out, c_in, kx, ky, kz].
+    let mut wd = vec![0.0f32; c_out * c_in * kernel * kernel * kernel];
+    for kk in 0..k {
+        let (dx, dy, dz) = if strided { (kk >> 2 & 1, kk >> 1 & 1, kk & 1) } else { (kk / 9, kk / 3 % 3, kk % 3) };
+        for ci in 0..c_in {
+            for co in 0..c_out {
+                wd[(((co * c_in + ci) * kernel + dx) * kernel + dy) * kernel + dz] = w[(kk * c_in + ci) * c_out + co];
+            }
+        }
+    }
+    let xd = Tensor::<5>::from_data(TensorData::new(dense(&set, &feats, c_in, n), [1, c_in, n, n, n]), &device).require_grad();
+    let wdt = Tensor::<5>::from_data(TensorData::new(wd, [c_out, c_in, kernel, kernel, kernel]), &device).require_grad();
+    let yd = conv3d(xd.clone(), wdt.clone(), None, ConvOptions::new([stride; 3], [pad; 3], [1; 3], 1));
+    let m = yd.dims()[2];
+    let rd = dense(&out_set, &r, c_out, m);
+    let lossd = (yd.clone() * Tensor::<5>::from_data(TensorData::new(rd, [1, c_out, m, m, m]), &device)).sum();
+    let gd = lossd.backward();
+    let yv: Vec<f32> = yd.into_data().try_to_vec::<f32>().unwrap();
+    let gxd: Vec<f32> = xd.grad(&gd).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let gwd: Vec<f32> = wdt.grad(&gd).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    for (i, co) in out_set.coords.iter().enumerate() {
+        for ch in 0..c_out {
+            let (a, b) = (ys[i * c_out + ch], at(&yv, c_out, m, *co, ch));
+            assert!((a - b).abs() < 1e-4, "forward at {co:?}: sparse {a} dense {b}");
+        }
+    }
+    for (i, co) in set.coords.iter().enumerate() {
+        for ch in 0..c_in {
+            let (a, b) = (gx[i * c_in + ch], at(&gxd, c_in, n, *co, ch));
+            assert!((a - b).abs() < 1e-4, "input gradient at {co:?}: sparse {a} dense {b}");
+        }
+    }
+    for kk in 0..k {
+        let (dx, dy, dz) = if strided { (kk >> 2 & 1, kk >> 1 & 1, kk & 1) } else { (kk / 9, kk / 3 % 3, kk % 3) };
+        for ci in 0..c_in {
+            for co in 0..c_out {
+                let a = gw[(kk * c_in + ci) * c_out + co];
+                let b = gwd[(((co * c_in + ci) * kernel + dx) * kernel + dy) * kernel + dz];
+                assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "weight gradient: sparse {a} dense {b}");
+            }
+        }
+    }
+}
+
+#[test]
+fn submanifold_conv_equals_dense_conv_forward_and_gradients() {
+    compare_with_dense(false);
+}
+
+#[test]
+fn strided_conv_equals_dense_conv_forward_and_gradients() {
+    compare_with_dense(true);
+}
+
+#[test]
+fn inverse_conv_restores_the_active_set() {
+    let set = random_set(10, 0.2, 5);
+    let (coarse, down) = Rulebook::downsample(&set);
+    assert!(coarse.len() < set.len());
+    let up = down.transposed();
+    assert_eq!((up.n_in, up.n_out), (coarse.len(), set.len()));
+    let mut hit = vec![0u32; set.len()];
+    for outs in &up.outputs {
+        for &o in outs {
+            hit[o as usize] += 1;
+        }
+    }
+    assert!(hit.iter().all(|&h| h == 1), "every fine voxel is produced exactly once");
+    // And each is produced from its own parent.
+    for (k, (ins, outs)) in up.inputs.iter().zip(&up.outputs).enumerate() {
+        for (&i, &o) in ins.iter().zip(outs) {
+            let (f, c) = (set.coords[o as usize], coarse.coords[i as usize]);
+            assert_eq!([f[1] >> 1, f[2] >> 1, f[3] >> 1], [c[1], c[2], c[3]]);
+            assert_eq!(((f[1] & 1) << 2 | (f[2] & 1) << 1 | (f[3] & 1)) as usize, k);
+        }
+    }
+}
+
+/// Class by region of the plane: stripes of 6 m across y, shifted per frame.
+fn region_class(x: f32, y: f32, frame: usize) -> u8 {
+    let stripe = ((y + 30.0 + frame as f32 * 1.5) / 6.0).floor() as i32;
+    let classes = [3u8, 4, 5, 6, 7, 9];
+    let c = classes[(stripe.rem_euclid(6)) as usize];
+    if x > 30.0 && c == 4 { 8 } else { c }
+}
+
+/// A synthetic frame on the CI grid: ground points every 0.3 m at z = -1.6 m, points up to
+/// 2 m above ground on "tree" (8) and "bush" (9) cells, image features one-hot by class except
+/// that tree and grass share one (only geometry separates them); labels per occupied cell.
+fn synthetic_sample(cfg: &NetConfig, frame: usize) -> TrainSample {
+    let grid = cfg.voxel.grid;
+    let mut scan = ScanInput { features: FeatureMap { width: 64, height: 64, channels: cfg.image_channels, data: Vec::new() }, ..Default::default() };
+    let mut labels = vec![UNKNOWN_LABEL; grid.len()];
+    let mut x = 0.15f32;
+    while x < 51.2 {
+        let mut y = -25.45f32;
+        while y < 25.6 {
+            let c = region_class(x, y, frame);
+            let heights: &[f32] = match c { 8 => &[-1.6, -0.6, 0.4], 9 => &[-1.6, -1.0], _ => &[-1.6] };
+            for &z in heights {
+                let feature_class = if c == 8 { 4 } else { c };
+                scan.pixel.push((scan.features.data.len() / cfg.image_channels) as u32);
+                scan.features.data.extend((0..cfg.image_channels).map(|k| if k == feature_class as usize { 1.0 } else { 0.0 }));
+                scan.points.push([x, y, z]);
+            }
+            let (r, col) = (((x - grid.x_min_m) / grid.cell_size_m) as usize, ((y - grid.y_min_m) / grid.cell_size_m) as usize);
+            labels[r * grid.cols() + col] = c;
+            y += 0.3;
+        }
+        x += 0.3;
+    }
+    scan.features.height = scan.features.data.len() / cfg.image_channels / 64 + 1;
+    scan.features.data.resize(scan.features.width * scan.features.height * cfg.image_channels, 0.0);
+    TrainSample { scan, uncertainty: vec![0.0; labels.len()], labels }
+}
+
+fn ci_net(variant: Variant) -> NetConfig {
+    NetConfig::preset(PipelinePreset::Ci, 10, variant)
+}
+
+#[test]
+fn augmentation_keeps_labels_aligned_with_points() {
+    let cfg = ci_net(Variant::Ufo);
+    let sample = synthetic_sample(&cfg, 0);
+    let grid = cfg.voxel.grid;
+    for seed in 0..6 {
+        let aug = Augment::random(seed);
+        let (labels, _) = aug.labels(&grid, &sample.labels, &sample.uncertainty);
+        let (mut checked, mut ok) = (0, 0);
+        for p in &sample.scan.points {
+            // Points well inside a stripe and the grid (more than two cells from a class
+            // boundary or the edge, where resampling by nearest cell may pick a neighbour).
+            let c = region_class(p[0], p[1], 0);
+            let margin = [-0.9f32, 0.9];
+            let inside = p[0] > 0.9 && p[0] < 50.3 && p[1].abs() < 24.7;
+            if !inside || margin.iter().any(|&d| region_class(p[0], p[1] + d, 0) != c || region_class(p[0] + d, p[1], 0) != c) {
+                continue;
+            }
+            let q = aug.apply(*p);
+            let Some(v) = cfg.voxel.voxel_of(q) else { continue };
+            checked += 1;
+            ok += (labels[v[0] as usize * grid.cols() + v[1] as usize] == c) as usize;
+        }
+        assert!(checked > 1000, "augmentation {seed}: only {checked} points inside");
+        assert_eq!(ok, checked, "augmentation {aug:?}: labels under augmented points");
+    }
+    // And the voxeliser applies the same transform: every voxel lies under an augmented point.
+    let aug = Augment::random(3);
+    let v = voxelise(&cfg.voxel, &[(&sample.scan, aug)]);
+    let cells: std::collections::HashSet<[i32; 2]> =
+        sample.scan.points.iter().filter_map(|p| cfg.voxel.voxel_of(aug.apply(*p))).map(|v| [v[0], v[1]]).collect();
+    assert!(v.coords.iter().all(|c| cells.contains(&[c[1], c[2]])));
+}
+
+#[test]
+fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
+    let net = ci_net(Variant::Ufo);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = TrainConfig { augment: false, epochs: 60, learning_rate: 5e-3, checkpoint_every: 1000, ..TrainConfig::ci() };
+    let (model, report) = train(&net, &cfg, &samples, None, None, &mut |_| {}).expect("training");
+    let first = report.losses[..4].iter().sum::<f32>() / 4.0;
+    let last = report.losses[report.losses.len() - 4..].iter().sum::<f32>() / 4.0;
+    let mut accuracies = Vec::new();
+    for i in 0..4 {
+        let (v, g, labels, _) = prepare(&net, &samples, &[(i, Augment::default())]);
+        accuracies.push(cell_accuracy(&model.predict(&v, &g), &labels[0]));
+    }
+    eprintln!("loss {first:.3} -> {last:.3}; cell accuracy per frame {accuracies:?}; {:.1} s", report.secs);
+    assert!(accuracies.iter().all(|&a| a >= 0.95), "overfit accuracy {accuracies:?}");
+
+    // Checkpoint round trip: identical outputs.
+    let dir = std::env::temp_dir().join(format!("ufo-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("model.safetensors");
+    save_weights(&model, &path).expect("save");
+    let loaded = load_weights(FusionNet::new(&net, &Device::flex()), &path).expect("load");
+    let (v, g, _, _) = prepare(&net, &samples, &[(1, Augment::default())]);
+    let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().unwrap();
+    let b: Vec<f32> = loaded.forward(&v, &g).into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(a, b, "outputs after a checkpoint round trip");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn training_resumes_after_a_kill() {
+    let net = ci_net(Variant::LidarOnly);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = TrainConfig { epochs: 3, checkpoint_every: 2, ..TrainConfig::ci() };
+    let dir = std::env::temp_dir().join(format!("ufo-resume-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    // "Killed" after 3 steps: the last checkpoint is at step 2.
+    let (_, first) = train(&net, &cfg, &samples, Some(&dir), Some(3), &mut |_| {}).expect("first run");
+    assert_eq!(first.steps, 3);
+    let (_, second) = train(&net, &cfg, &samples, Some(&dir), None, &mut |_| {}).expect("resumed run");
+    assert_eq!(second.resumed_from, 2, "resumes from the last checkpoint");
+    assert_eq!(second.steps, 6, "and finishes the run");
+    assert_eq!(second.losses.len(), 6);
+    assert_eq!(&second.losses[..2], &first.losses[..2], "the checkpoint kept the losses before it");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn every_variant_runs_forward_with_the_right_shape() {
+    for variant in Variant::ALL {
+        let net = ci_net(variant);
+        let samples = vec![synthetic_sample(&net, 0)];
+        let model = FusionNet::new(&net, &Device::flex());
+        let (v, g, _, _) = prepare(&net, &samples, &[(0, Augment::default())]);
+        assert_eq!(model.forward(&v, &g).dims(), [1, 10, 128, 128], "{variant:?}");
+        let _ = Geometry::new(&v, &net.voxel);
+    }
+}
