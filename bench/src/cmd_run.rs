@@ -5,11 +5,11 @@ use std::time::Instant;
 
 use anyhow::Result;
 use serde::Serialize;
-use sim::Scenario;
+use sim::{BevGrid, Scenario};
 use ufo::network::Variant;
 
-use crate::cmd_pseudo::{self, SequenceAudit};
-use crate::cmd_train::{self, PredictSummary, TrainOptions, TrainSummary};
+use crate::cmd_pseudo::{self, ImageSegmenter, SequenceAudit};
+use crate::cmd_train::{self, PredictSummary, SplitFrame, TrainOptions, TrainSummary};
 use crate::{cmd_simulate, png, RunOptions};
 
 /// `metrics.json`.
@@ -23,16 +23,28 @@ struct RunMetrics<'a> {
     stage_secs: Vec<(String, f64)>,
 }
 
-pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
-    let began = Instant::now();
+/// The shared first stages of `run`, `ablate` and each sweep cell: simulate, segmentation and
+/// pseudo-labels, image features.
+pub struct Prepared {
+    pub seg: ImageSegmenter,
+    pub grid: BevGrid,
+    pub train_frames: Vec<SplitFrame>,
+    pub eval_frames: Vec<SplitFrame>,
+    pub audit: Vec<SequenceAudit>,
+    pub frames: usize,
+    pub sim_secs: f64,
+    pub stages: Vec<(String, f64)>,
+}
+
+pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prepared> {
     let mut stages: Vec<(String, f64)> = Vec::new();
+    std::fs::create_dir_all(out)?;
+    png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
+    let mut t = Instant::now();
     let mut lap = |name: &str, since: &mut Instant| {
         stages.push((name.to_string(), since.elapsed().as_secs_f64()));
         *since = Instant::now();
     };
-    std::fs::create_dir_all(out)?;
-    png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
-    let mut t = Instant::now();
 
     eprintln!("[1/5] simulate");
     let sim = cmd_simulate::run(scenario, out, false)?;
@@ -52,22 +64,43 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
     let (grid, train_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
     let (_, eval_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
     lap("image features", &mut t);
+    Ok(Prepared { seg, grid, train_frames, eval_frames, audit, frames, sim_secs, stages })
+}
 
-    eprintln!("[4/5] train UFO and the LiDAR-only baseline");
+/// Trains one variant and predicts the evaluation frames with it.
+pub fn train_and_predict(p: &Prepared, out: &Path, variant: Variant, weighted: bool, opt: &RunOptions) -> Result<(TrainSummary, PredictSummary)> {
+    let name = format!("{}{}", variant.name(), if weighted { "" } else { "_plain" });
+    let o = TrainOptions { variant, uncertainty_weighted: weighted, epochs: Some(opt.epochs) };
+    let model_dir = out.join("models").join(&name);
+    let trained = cmd_train::train_on(&p.train_frames, &p.grid, &p.seg, &model_dir, &o)?;
+    let model = cmd_train::load_model(&model_dir)?;
+    let predicted = cmd_train::predict_on(&p.eval_frames, &p.grid, &model, &name, &out.join("predictions").join(&name))?;
+    Ok((trained, predicted))
+}
+
+/// What `run` measured.
+pub struct RunResult {
+    pub audit: Vec<SequenceAudit>,
+    pub methods: Vec<PredictSummary>,
+}
+
+pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResult> {
+    let began = Instant::now();
+    let p = prepare(scenario, out, opt)?;
+    let mut stages = p.stages.clone();
+    let (frames, sim_secs, audit) = (p.frames, p.sim_secs, &p.audit);
+    let (train_frames, eval_frames) = (&p.train_frames, &p.eval_frames);
+
+    eprintln!("[4/5] train UFO and the LiDAR-only baseline; [5/5] predict the evaluation sequences");
+    let t = Instant::now();
     let mut trained = Vec::new();
-    for variant in [Variant::Ufo, Variant::LidarOnly] {
-        let o = TrainOptions { variant, uncertainty_weighted: true, epochs: Some(opt.epochs) };
-        trained.push(cmd_train::train_on(&train_frames, &grid, &seg, &out.join("models").join(variant.name()), &o)?);
-    }
-    lap("train", &mut t);
-
-    eprintln!("[5/5] predict the evaluation sequences");
     let mut predicted = Vec::new();
     for variant in [Variant::Ufo, Variant::LidarOnly] {
-        let model = cmd_train::load_model(&out.join("models").join(variant.name()))?;
-        predicted.push(cmd_train::predict_on(&eval_frames, &grid, &model, variant.name(), &out.join("predictions").join(variant.name()))?);
+        let (a, b) = train_and_predict(&p, out, variant, true, opt)?;
+        trained.push(a);
+        predicted.push(b);
     }
-    lap("predict", &mut t);
+    stages.push(("train + predict".into(), t.elapsed().as_secs_f64()));
 
     let rows: Vec<&PredictSummary> = predicted.iter().collect();
     let table = cmd_train::table(&rows);
@@ -81,7 +114,7 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
     report.push_str("\nAcc = overall accuracy (sum TP / sum (TP + FP)); mean prec. = what BEVNet's code calls acc; n/a = class absent from truth and prediction.\n\n");
     report.push_str("## Pseudo-label audit\n\n| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) |\n|---|---|---|---|---|---|\n");
     let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}", 100.0 * v));
-    for a in &audit {
+    for a in audit {
         let r = &a.audit;
         report.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} |\n",
@@ -104,7 +137,7 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
     let metrics = RunMetrics {
         scenario: &scenario.name,
         simulation_frames_per_s: frames as f64 / sim_secs.max(1e-9),
-        pseudo_label_audit: &audit,
+        pseudo_label_audit: audit,
         training: trained.iter().collect(),
         methods: rows.clone(),
         stage_secs: stages.clone(),
@@ -112,5 +145,5 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<()> {
     png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
     println!("{report}");
     println!("run folder: {}", out.display());
-    Ok(())
+    Ok(RunResult { audit: p.audit, methods: predicted })
 }

@@ -189,6 +189,7 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
     let cfg = &model.config;
     let (mut vs_pseudo, mut vs_exact) = (ConfusionMatrix::default(), ConfusionMatrix::default());
     let (mut t_vox, mut t_geo, mut t_net) = (Vec::new(), Vec::new(), Vec::new());
+    let mut t_stage: [Vec<f64>; 4] = Default::default();
     let b = bar(frames.len(), "predict");
     b.set_message(method.to_string());
     for f in frames {
@@ -197,8 +198,11 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
         let t1 = Instant::now();
         let g = Geometry::new(&v, &cfg.voxel);
         let t2 = Instant::now();
-        let pred = model.predict(&v, &g);
+        let (pred, stage) = model.predict_timed(&v, &g);
         let t3 = Instant::now();
+        for (k, ms) in stage.iter().enumerate() {
+            t_stage[k].push(*ms);
+        }
         t_vox.push((t1 - t0).as_secs_f64() * 1e3);
         t_geo.push((t2 - t1).as_secs_f64() * 1e3);
         t_net.push((t3 - t2).as_secs_f64() * 1e3);
@@ -225,7 +229,11 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
         frames: frames.len(),
         against_pseudo: Score::of(&vs_pseudo),
         against_exact: Score::of(&vs_exact),
-        latency: vec![latency("voxelise", t_vox), latency("rulebooks", t_geo), latency("network forward", t_net), latency("whole", total)],
+        latency: [latency("voxelise", t_vox), latency("rulebooks", t_geo)]
+            .into_iter()
+            .chain(FusionNet::STAGES.iter().zip(t_stage).map(|(name, ms)| latency(&format!("  {name}"), ms)))
+            .chain([latency("network forward", t_net), latency("whole", total)])
+            .collect(),
     };
     png::write_atomic(&out.join("predict.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)

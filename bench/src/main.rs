@@ -7,10 +7,12 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use sim::Scenario;
 
+mod cmd_ablate;
 mod cmd_pseudo;
 mod cmd_run;
 mod cmd_scan;
 mod cmd_simulate;
+mod cmd_sweep;
 mod cmd_train;
 mod cmd_world;
 mod png;
@@ -128,6 +130,33 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// Which recordings: `eval` (held out) or `train` (to see the generalisation gap).
+        #[arg(long, default_value = "eval")]
+        split: String,
+    },
+    /// Train the variants (fusion on/off, Eq. 5 on/off, early fusion, without attention,
+    /// without multi-scale) on the same pseudo-labels and print Tables II and III.
+    Ablate {
+        /// Scenario file; the embedded default when left out.
+        scenario: Option<PathBuf>,
+        /// Output folder; default `runs/NAME-ablate`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        options: RunOptions,
+    },
+    /// A grid of full runs over scenario fields and run options (SWEEP.toml; see
+    /// `scenarios/sweep_ci.toml`): one table, a CSV, PNG plots and regression gates; finished
+    /// cells are skipped on a re-run.
+    Sweep {
+        /// The sweep file.
+        sweep: PathBuf,
+        /// Output folder; default `runs/sweep-NAME`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Cells run at once (default: the file's `jobs`, else 1).
+        #[arg(long)]
+        jobs: Option<usize>,
     },
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
@@ -138,27 +167,27 @@ enum Command {
 
 /// Options of `run`.
 #[derive(clap::Args, Debug, Clone)]
-struct RunOptions {
+pub struct RunOptions {
     /// Segmenter of the pseudo-labels and source of image features: `network` (trained here),
     /// `oracle` (noisy oracle) or `exact`.
     #[arg(long, default_value = "network")]
-    segmenter: String,
+    pub segmenter: String,
     /// Noise of the oracle segmenter, in [0, 1].
     #[arg(long, default_value_t = 0.2)]
-    noise: f32,
+    pub noise: f32,
     /// Training steps of the segmentation network.
     #[arg(long, default_value_t = 300)]
-    seg_steps: usize,
+    pub seg_steps: usize,
     /// Fusion-network epochs. 1 by default so that the default scenario finishes in about
     /// 10 minutes on 2 cores; the paper trains 30.
     #[arg(long, default_value_t = 1)]
-    epochs: usize,
+    pub epochs: usize,
     /// Train on every n-th frame of the training sequences.
     #[arg(long, default_value_t = 10)]
-    train_stride: usize,
+    pub train_stride: usize,
     /// Predict every n-th frame of the evaluation sequences.
     #[arg(long, default_value_t = 2)]
-    eval_stride: usize,
+    pub eval_stride: usize,
 }
 
 fn segmenter(recordings: &std::path::Path, out: &std::path::Path, kind: &str, noise: f32, seg_steps: usize) -> Result<cmd_pseudo::ImageSegmenter> {
@@ -203,6 +232,14 @@ fn run(cli: Cli) -> Result<()> {
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
             cmd_run::run(&scenario, &out, &options)?;
         }
+        Command::Ablate { scenario, out, options } => {
+            let scenario = load(&scenario)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-ablate", scenario.name)));
+            let md = cmd_ablate::run(&scenario, &out, &options)?;
+            println!("{md}");
+            println!("ablation.md and ablation.json in {}", out.display());
+        }
+        Command::Sweep { sweep, out, jobs } => cmd_sweep::run(&sweep, out, jobs)?,
         Command::World { scenario, out } => {
             let scenario = load(&scenario)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("world"));
@@ -237,10 +274,11 @@ fn run(cli: Cli) -> Result<()> {
                 s.report.losses.first().copied().unwrap_or(f32::NAN), s.report.losses.last().copied().unwrap_or(f32::NAN), out.display()
             );
         }
-        Command::Predict { recordings, labels, model, out } => {
+        Command::Predict { recordings, labels, model, out, split } => {
+            anyhow::ensure!(split == "eval" || split == "train", "--split {split}: expected `eval` or `train`");
             let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
             let net = cmd_train::load_model(&model)?;
-            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, "eval", 1)?;
+            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, &split, 1)?;
             let s = cmd_train::predict_on(&frames, &grid, &net, net.config.variant.name(), &out)?;
             print!("{}", cmd_train::table(&[&s]));
             for l in &s.latency {

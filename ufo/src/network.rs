@@ -365,6 +365,19 @@ impl FusionNet {
 
     /// Logits `[B, K, H, W]`.
     pub fn forward(&self, v: &Voxels, g: &Geometry) -> Tensor<4> {
+        self.forward_timed(v, g).0
+    }
+
+    /// Logits and the wall time of each stage in milliseconds: voxel encoders (PointNet and
+    /// image features), 3D streams with fusion, BEV compression, 2D U-Net. The flex backend
+    /// runs eagerly, so the times are those of the stages themselves.
+    pub fn forward_timed(&self, v: &Voxels, g: &Geometry) -> (Tensor<4>, [f64; 4]) {
+        let mut times = [0.0f64; 4];
+        let mut t = std::time::Instant::now();
+        let mut lap = |k: usize| {
+            times[k] = t.elapsed().as_secs_f64() * 1e3;
+            t = std::time::Instant::now();
+        };
         let device = self.bev_weight.device();
         let n = self.config.voxel.max_points.max(1);
         let (h, w, _) = { let [h, w, d] = self.config.voxel.dims(); (h, w, d) };
@@ -377,6 +390,7 @@ impl FusionNet {
             assert_eq!(v.image_channels, self.config.image_channels, "image feature channels differ from the network's");
             enc.forward(Tensor::<2>::from_data(TensorData::new(v.image.clone(), [voxels, v.image_channels]), &device))
         });
+        lap(0);
         let features = match (self.config.variant, image0) {
             (Variant::EarlyFusion, Some(i)) => self.lidar.decode_from(Tensor::cat(vec![lidar0, i], 1), g),
             (Variant::LidarOnly, _) | (_, None) => self.lidar.decode_from(lidar0, g),
@@ -403,19 +417,35 @@ impl FusionNet {
                 Tensor::cat(vec![dl, di], 1)
             }
         };
+        lap(1);
         // BEV compression: (H, W, D, C) -> (H, W, C x D) and the first 2D layer, computed on
         // the occupied pillars only, then scattered into the dense map (empty cells zero).
         let pillars = sparse_conv(features, self.bev_weight.val(), &g.pillars);
         let u0 = self.config.unet2d[0];
         let dense = Tensor::<2>::zeros([g.batch * h * w, u0], &device).select_assign(0, ints(&g.pillar_cells, &device), pillars, IndexingUpdateOp::Add);
         let bev = relu(self.bev_bn.forward(dense.reshape([g.batch, h, w, u0]).permute([0, 3, 1, 2])));
-        self.unet.forward(bev)
+        lap(2);
+        let logits = self.unet.forward(bev);
+        lap(3);
+        (logits, times)
     }
+
+    /// Names of the stages of [`FusionNet::forward_timed`].
+    pub const STAGES: [&'static str; 4] = ["voxel encoders", "3D streams + fusion", "BEV compression", "2D U-Net"];
 
     /// Class per cell, `[B * H * W]` row-major.
     pub fn predict(&self, v: &Voxels, g: &Geometry) -> Vec<u8> {
-        let logits = self.forward(v, g);
-        logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("argmax data").into_iter().map(|c| c as u8).collect()
+        self.predict_timed(v, g).0
+    }
+
+    /// [`FusionNet::predict`] with the stage times of [`FusionNet::forward_timed`] (the argmax
+    /// counted in the 2D U-Net).
+    pub fn predict_timed(&self, v: &Voxels, g: &Geometry) -> (Vec<u8>, [f64; 4]) {
+        let (logits, mut times) = self.forward_timed(v, g);
+        let t = std::time::Instant::now();
+        let classes = logits.argmax(1).into_data().convert::<i64>().try_into_vec::<i64>().expect("argmax data").into_iter().map(|c| c as u8).collect();
+        times[3] += t.elapsed().as_secs_f64() * 1e3;
+        (classes, times)
     }
 }
 
