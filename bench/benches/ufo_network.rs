@@ -1,4 +1,4 @@
-//! `ufo/sparse_conv/*` and `ufo/forward/*`: the sparse engine and the fusion network's forward
+//! `ufo/voxelise/*`, `ufo/sparse_conv/*` and `ufo/forward/*`: the sparse engine and the fusion network's forward
 //! pass on one real OS1-64 scan of the default world (voxelised at each preset), inputs from a
 //! fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
 //!
@@ -46,6 +46,21 @@ fn network(c: &mut Criterion) {
     let input = scan();
     let device = Device::flex();
     device.seed(1);
+
+    let mut group = c.benchmark_group("ufo/voxelise");
+    group.sample_size(20);
+    group.throughput(Throughput::Elements(input.points.len() as u64));
+    for (name, preset) in [("ci", PipelinePreset::Ci), ("lean", PipelinePreset::Lean), ("paper", PipelinePreset::Paper)] {
+        let cfg = NetConfig::preset(preset, 32, Variant::Ufo);
+        group.bench_function(format!("{name}_with_rulebooks"), |b| {
+            b.iter(|| {
+                let v = voxelise(&cfg.voxel, &[(&input, Augment::default())]);
+                assert!(v.coords.len() > 1000, "voxels");
+                Geometry::new(&v, &cfg.voxel)
+            })
+        });
+    }
+    group.finish();
 
     let lean = NetConfig::preset(PipelinePreset::Lean, 32, Variant::Ufo);
     let v = voxelise(&lean.voxel, &[(&input, Augment::default())]);

@@ -33,6 +33,7 @@ pub struct Prepared {
     pub audit: Vec<SequenceAudit>,
     pub frames: usize,
     pub sim_secs: f64,
+    pub sim_latency: Vec<cmd_train::Latency>,
     pub stages: Vec<(String, f64)>,
 }
 
@@ -64,7 +65,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     let (grid, train_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
     let (_, eval_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
     lap("image features", &mut t);
-    Ok(Prepared { seg, grid, train_frames, eval_frames, audit, frames, sim_secs, stages })
+    Ok(Prepared { seg, grid, train_frames, eval_frames, audit, frames, sim_secs, sim_latency: sim.latency, stages })
 }
 
 /// Trains one variant and predicts the evaluation frames with it.
@@ -123,6 +124,9 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         ));
     }
     report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
+    for l in &p.sim_latency {
+        report.push_str(&format!("| simulation | {} | {:.1} | {:.1} |\n", l.stage, l.median_ms, l.p99_ms));
+    }
     for p in &predicted {
         for l in &p.latency {
             report.push_str(&format!("| {} | {} | {:.1} | {:.1} |\n", p.method, l.stage, l.median_ms, l.p99_ms));

@@ -36,6 +36,8 @@ pub struct SimulateSummary {
     pub seconds: f64,
     pub frames_per_s: f64,
     pub world_secs: f64,
+    /// Per frame: LiDAR scan, camera render, exact BEV truth.
+    pub latency: Vec<crate::cmd_train::Latency>,
 }
 
 pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSummary> {
@@ -61,6 +63,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     bar.set_style(ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames, {per_sec}, ETA {eta}").expect("template").progress_chars("=> "));
     let sense_start = Instant::now();
     let mut sequences = Vec::new();
+    let mut times: [Vec<f64>; 3] = Default::default();
     for (seq_index, (name, role, route)) in plan.iter().enumerate() {
         bar.set_message(name.clone());
         let drive = sim.drive(*route, seq_index as u64);
@@ -94,6 +97,9 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
                         return Err(e.into());
                     }
                 };
+                for (k, ms) in sim.last_times_ms.iter().enumerate() {
+                    times[k].push(*ms);
+                }
                 if tx.send(Some(frame)).is_err() {
                     break; // the writer failed: its error is reported below
                 }
@@ -118,7 +124,16 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     }
     bar.finish_and_clear();
     let seconds = sense_start.elapsed().as_secs_f64();
-    let summary = SimulateSummary { scenario: scenario.name.clone(), adapter: sim.adapter_name().to_string(), sequences, frames: total, seconds, frames_per_s: total as f64 / seconds.max(1e-9), world_secs };
+    let [lidar, camera, truth] = times;
+    let latency = vec![
+        crate::cmd_train::latency("LiDAR scan", lidar),
+        crate::cmd_train::latency("camera render", camera),
+        crate::cmd_train::latency("BEV truth", truth),
+    ];
+    let summary = SimulateSummary {
+        scenario: scenario.name.clone(), adapter: sim.adapter_name().to_string(), sequences, frames: total, seconds,
+        frames_per_s: total as f64 / seconds.max(1e-9), world_secs, latency,
+    };
     png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
 }

@@ -25,6 +25,8 @@ pub struct SplitFrame {
     pub index: usize,
     pub sample: TrainSample,
     pub exact: Option<Vec<u8>>,
+    /// Time of the segmenter's image features for this frame, milliseconds.
+    pub features_ms: f64,
 }
 
 fn bar(len: usize, what: &str) -> ProgressBar {
@@ -60,13 +62,17 @@ pub fn load_split(input: &Path, labels: &Path, seg: &ImageSegmenter, prefix: &st
         let b = bar(frames.len().div_ceil(stride.max(1)), "features");
         b.set_message(name.clone());
         for (k, f) in frames.iter().enumerate().step_by(stride.max(1)) {
-            let scan = ScanInput::from_frame(f, seg.features(f));
+            let t = Instant::now();
+            let features = seg.features(f);
+            let features_ms = t.elapsed().as_secs_f64() * 1e3;
+            let scan = ScanInput::from_frame(f, features);
             let p = &pseudo[k];
             out.push(SplitFrame {
                 sequence: name.clone(),
                 index: k,
                 sample: TrainSample { scan, labels: p.labels.clone(), uncertainty: p.uncertainty.clone() },
                 exact: f.bev_truth.as_ref().map(|t| t.labels.clone()),
+                features_ms,
             });
             b.inc(1);
         }
@@ -223,13 +229,14 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
         b.inc(1);
     }
     b.finish_and_clear();
-    let total: Vec<f64> = t_vox.iter().zip(&t_geo).zip(&t_net).map(|((a, b), c)| a + b + c).collect();
+    let t_feat: Vec<f64> = frames.iter().map(|f| f.features_ms).collect();
+    let total: Vec<f64> = t_vox.iter().zip(&t_geo).zip(&t_net).zip(&t_feat).map(|(((a, b), c), d)| a + b + c + d).collect();
     let summary = PredictSummary {
         method: method.into(),
         frames: frames.len(),
         against_pseudo: Score::of(&vs_pseudo),
         against_exact: Score::of(&vs_exact),
-        latency: [latency("voxelise", t_vox), latency("rulebooks", t_geo)]
+        latency: [latency("image features", t_feat), latency("voxelise", t_vox), latency("rulebooks", t_geo)]
             .into_iter()
             .chain(FusionNet::STAGES.iter().zip(t_stage).map(|(name, ms)| latency(&format!("  {name}"), ms)))
             .chain([latency("network forward", t_net), latency("whole", total)])

@@ -19,6 +19,8 @@ pub struct Simulator<'w> {
     pub grid: BevGrid,
     renderer: CameraRenderer,
     spec: ScenarioSpec,
+    /// Wall time of the last [`Simulator::frame`]: LiDAR, camera, BEV truth, milliseconds.
+    pub last_times_ms: [f64; 3],
 }
 
 impl<'w> Simulator<'w> {
@@ -27,7 +29,7 @@ impl<'w> Simulator<'w> {
         let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
         let camera = CameraModel::from_spec(&spec.sensors.camera);
         let renderer = CameraRenderer::new(world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
-        Ok(Simulator { world, lidar, camera, grid: BevGrid::for_preset(spec.pipeline.preset), renderer, spec: spec.clone() })
+        Ok(Simulator { world, lidar, camera, grid: BevGrid::for_preset(spec.pipeline.preset), renderer, spec: spec.clone(), last_times_ms: [0.0; 3] })
     }
 
     /// The adapter the camera renders on.
@@ -46,9 +48,14 @@ impl<'w> Simulator<'w> {
         let base_from_lidar = self.lidar.base_from_lidar;
         let pose_at = |t: f64| drive.world_from_base_at(t) * base_from_lidar;
         let seed = crate::rng::mix(crate::rng::mix(self.world.spec.seed, 0x5CA9 + sequence), index as u64);
+        let t0 = std::time::Instant::now();
         let scan = cast_scan(self.world, &self.lidar, &pose_at, poses.stamp_s, seed);
+        let t1 = std::time::Instant::now();
         let image = self.renderer.render(self.world, &poses.world_from_lidar, poses.stamp_s)?;
+        let t2 = std::time::Instant::now();
         let labels = rasterize_truth(self.world, &poses.world_from_lidar, poses.stamp_s, &self.grid);
+        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
+        self.last_times_ms = [ms(t0, t1), ms(t1, t2), ms(t2, std::time::Instant::now())];
         Ok(Frame {
             index: index as u32,
             stamp_s: poses.stamp_s,
