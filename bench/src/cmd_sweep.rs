@@ -3,7 +3,7 @@
 //! are skipped on a re-run.
 //!
 //! ```toml
-//! scenario = "ci.toml"              # relative to this file; or "default" / "ci" (embedded)
+//! scenario = "../scenarios/ci.toml" # relative to this file; or "default" / "ci" (embedded)
 //! jobs = 1                           # cells in parallel
 //! [run]                              # `run`'s options
 //! segmenter = "oracle"
@@ -113,8 +113,8 @@ fn run_options(spec: &RunSpec, assignments: &[(&str, &toml::Value)], file: &Path
         noise: spec.noise.unwrap_or(0.2),
         seg_steps: spec.seg_steps.unwrap_or(300),
         epochs: spec.epochs.unwrap_or(1),
-        train_stride: spec.train_stride.unwrap_or(10),
-        eval_stride: spec.eval_stride.unwrap_or(2),
+        train_stride: spec.train_stride.unwrap_or(12),
+        eval_stride: spec.eval_stride.unwrap_or(3),
     };
     for (field, v) in assignments {
         let bad = || anyhow::anyhow!("{}: axis field `{field}`: value {v} has the wrong type", file.display());
@@ -180,7 +180,8 @@ pub fn run(file: &Path, out: Option<PathBuf>, jobs_override: Option<usize>) -> R
     }
     let jobs = jobs_override.unwrap_or(sweep.jobs).max(1);
     eprintln!("sweep {name}: {} cells, {jobs} at a time, into {}", cells.len(), out.display());
-    let queue = Mutex::new(cells.iter().enumerate().collect::<Vec<_>>());
+    // Popped from the back: reversed so that cells start in grid order.
+    let queue = Mutex::new(cells.iter().enumerate().rev().collect::<Vec<_>>());
     let done: Mutex<Vec<(usize, Result<Cell>)>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
         for _ in 0..jobs {

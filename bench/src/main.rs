@@ -81,8 +81,8 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
         /// Segmenter: `oracle` (the noisy oracle), `exact` (the exact label image) or
-        /// `network` (trained here on the train_* recordings; it does not beat a colour
-        /// classifier yet).
+        /// `network` (trained here on the train_* recordings, scored on the others beside a
+        /// per-pixel colour classifier).
         #[arg(long, default_value = "oracle")]
         segmenter: String,
         /// Training steps of the segmentation network.
@@ -146,7 +146,7 @@ enum Command {
         options: RunOptions,
     },
     /// A grid of full runs over scenario fields and run options (SWEEP.toml; see
-    /// `scenarios/sweep_ci.toml`): one table, a CSV, PNG plots and regression gates; finished
+    /// `sweeps/ci.toml`): one table, a CSV, PNG plots and regression gates; finished
     /// cells are skipped on a re-run.
     Sweep {
         /// The sweep file.
@@ -183,10 +183,10 @@ pub struct RunOptions {
     #[arg(long, default_value_t = 1)]
     pub epochs: usize,
     /// Train on every n-th frame of the training sequences.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 12)]
     pub train_stride: usize,
     /// Predict every n-th frame of the evaluation sequences.
-    #[arg(long, default_value_t = 2)]
+    #[arg(long, default_value_t = 3)]
     pub eval_stride: usize,
 }
 
