@@ -10,6 +10,7 @@ use ufo::network::Variant;
 
 use crate::cmd_run::{prepare, train_and_predict};
 use crate::cmd_train::PredictSummary;
+use crate::cmd_train::pct;
 use crate::{png, RunOptions};
 
 #[derive(Serialize)]
@@ -19,9 +20,6 @@ struct Row<'a> {
     result: &'a PredictSummary,
 }
 
-fn pct(v: Option<f64>) -> String {
-    v.map_or("n/a".into(), |v| format!("{:.1}", 100.0 * v))
-}
 
 fn cells(r: &PredictSummary) -> String {
     format!(

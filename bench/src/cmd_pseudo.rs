@@ -42,13 +42,6 @@ pub fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-pub fn bev_image(grid: &BevGrid, values: &[u8]) -> RgbImage {
-    let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
-    RgbImage::from_fn(cols, rows, |x, y| {
-        let v = values[((rows - 1 - y) * cols + (cols - 1 - x)) as usize];
-        Rgb(Class::from_index(v).map_or([255, 255, 255], |c| c.color_rgb8()))
-    })
-}
 
 /// How images are segmented.
 pub enum ImageSegmenter {
@@ -219,22 +212,14 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
             audit.add(&pseudo[k], &exact[k], &truth.labels);
             if k % 25 == 0 {
                 // Pseudo-label, uncertainty, exact truth, error map, side by side.
-                let p = bev_image(&grid, &pseudo[k].labels);
-                let t = bev_image(&grid, &truth.labels);
-                let (w, h) = p.dimensions();
-                let u = RgbImage::from_fn(w, h, |x, y| {
-                    let i = ((h - 1 - y) * w + (w - 1 - x)) as usize;
-                    if pseudo[k].labels[i] == UNKNOWN_LABEL { Rgb([255, 255, 255]) } else { Rgb(png::turbo(pseudo[k].uncertainty[i])) }
-                });
-                let e = RgbImage::from_fn(w, h, |x, y| {
-                    let i = ((h - 1 - y) * w + (w - 1 - x)) as usize;
-                    let (pl, tl) = (pseudo[k].labels[i], truth.labels[i]);
-                    Rgb(if pl == UNKNOWN_LABEL || tl == UNKNOWN_LABEL { [255, 255, 255] } else if pl == tl { [40, 160, 40] } else { [220, 30, 30] })
-                });
-                let mut side = RgbImage::from_pixel(4 * w + 30, h, Rgb([255, 255, 255]));
-                for (n, img) in [p, u, t, e].iter().enumerate() {
-                    image::imageops::replace(&mut side, img, (n as u32 * (w + 10)) as i64, 0);
-                }
+                let p = &pseudo[k];
+                let u = png::bev_map(&grid, |i| if p.labels[i] == UNKNOWN_LABEL { [255, 255, 255] } else { png::turbo(p.uncertainty[i]) });
+                let side = png::side_by_side(&[
+                    png::bev_classes(&grid, &p.labels),
+                    u,
+                    png::bev_classes(&grid, &truth.labels),
+                    png::bev_errors(&grid, &p.labels, &truth.labels),
+                ]);
                 let title = "pseudo-label | uncertainty (blue 0 .. red 1) | exact world truth | error (green ok, red wrong); forward up";
                 png::save_atomic(&png::with_legend(&side, &png::class_legend(), title), &seq_dir.join(format!("frame_{k:06}.png")))?;
             }

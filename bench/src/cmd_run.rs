@@ -9,7 +9,7 @@ use sim::{BevGrid, Scenario};
 use ufo::network::Variant;
 
 use crate::cmd_pseudo::{self, ImageSegmenter, SequenceAudit};
-use crate::cmd_train::{self, PredictSummary, SplitFrame, TrainOptions, TrainSummary};
+use crate::cmd_train::{self, pct, PredictSummary, SplitFrame, TrainOptions, TrainSummary};
 use crate::{cmd_simulate, png, RunOptions};
 
 /// `metrics.json`.
@@ -114,7 +114,6 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     report.push_str(&table);
     report.push_str("\nAcc = overall accuracy (sum TP / sum (TP + FP)); mean prec. = what BEVNet's code calls acc; n/a = class absent from truth and prediction.\n\n");
     report.push_str("## Pseudo-label audit\n\n| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) |\n|---|---|---|---|---|---|\n");
-    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}", 100.0 * v));
     for a in audit {
         let r = &a.audit;
         report.push_str(&format!(

@@ -27,6 +27,7 @@ use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 use sim::Scenario;
 
+use crate::cmd_train::pct;
 use crate::{cmd_run, png, RunOptions};
 
 #[derive(Debug, Deserialize)]
@@ -224,9 +225,6 @@ pub fn run(file: &Path, out: Option<PathBuf>, jobs_override: Option<usize>) -> R
     gates(&sweep.gates, &results)
 }
 
-fn pct(v: Option<f64>) -> String {
-    v.map_or("n/a".into(), |v| format!("{:.1}", 100.0 * v))
-}
 
 fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
     let fields: Vec<&str> = sweep.axes.iter().map(|a| a.field.as_str()).collect();

@@ -6,17 +6,16 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use burn::prelude::Device;
-use image::{Rgb, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use sim::scenario::PipelinePreset;
-use sim::{BevGrid, Class, UNKNOWN_LABEL};
+use sim::{BevGrid, Class};
 use ufo::network::{FusionNet, Geometry, NetConfig, Variant};
 use ufo::train::{train, TrainConfig, TrainReport, TrainSample};
 use ufo::voxel::{voxelise, Augment, ScanInput};
 use ufo::ConfusionMatrix;
 
-use crate::cmd_pseudo::{bev_image, recordings, ImageSegmenter};
+use crate::cmd_pseudo::{recordings, ImageSegmenter};
 use crate::png;
 
 /// One frame of a split: the network's input, its pseudo-labels, the exact world truth.
@@ -181,14 +180,6 @@ pub struct PredictSummary {
     pub latency: Vec<Latency>,
 }
 
-fn error_image(grid: &BevGrid, pred: &[u8], truth: &[u8]) -> RgbImage {
-    let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
-    RgbImage::from_fn(cols, rows, |x, y| {
-        let i = ((rows - 1 - y) * cols + (cols - 1 - x)) as usize;
-        Rgb(if truth[i] == UNKNOWN_LABEL { [255, 255, 255] } else if pred[i] == truth[i] { [40, 160, 40] } else { [220, 30, 30] })
-    })
-}
-
 /// Predicts every frame from its one scan and one image, scores, writes PNGs every 25 frames.
 pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, method: &str, out: &Path) -> Result<PredictSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -216,12 +207,12 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
         if let Some(exact) = &f.exact {
             vs_exact.add(exact, &pred);
             if f.index % 25 == 0 {
-                let imgs = [bev_image(grid, &pred), bev_image(grid, &f.sample.labels), bev_image(grid, exact), error_image(grid, &pred, exact)];
-                let (w, h) = imgs[0].dimensions();
-                let mut side = RgbImage::from_pixel(4 * w + 30, h, Rgb([255, 255, 255]));
-                for (n, img) in imgs.iter().enumerate() {
-                    image::imageops::replace(&mut side, img, (n as u32 * (w + 10)) as i64, 0);
-                }
+                let side = png::side_by_side(&[
+                    png::bev_classes(grid, &pred),
+                    png::bev_classes(grid, &f.sample.labels),
+                    png::bev_classes(grid, exact),
+                    png::bev_errors(grid, &pred, exact),
+                ]);
                 let title = format!("{method}: prediction | pseudo truth | exact truth | error vs exact (green ok, red wrong); forward up");
                 png::save_atomic(&png::with_legend(&side, &png::class_legend(), &title), &out.join(format!("{}_{:06}.png", f.sequence, f.index)))?;
             }
@@ -254,7 +245,8 @@ pub fn load_model(dir: &Path) -> Result<FusionNet> {
     Ok(ufo::train::load_weights(FusionNet::new(&net, &Device::flex()), &dir.join("model.safetensors"))?)
 }
 
-fn pct(v: Option<f64>) -> String {
+/// A share as a percentage with one decimal, or n/a.
+pub fn pct(v: Option<f64>) -> String {
     v.map_or("n/a".into(), |v| format!("{:.1}", 100.0 * v))
 }
 

@@ -23,6 +23,39 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
     Ok(())
 }
 
+/// A BEV grid as an image seen from above, forward up: pixel (x, y) shows cell
+/// (rows - 1 - y, cols - 1 - x), coloured by `colour(cell index)`.
+pub fn bev_map(grid: &sim::BevGrid, colour: impl Fn(usize) -> [u8; 3]) -> RgbImage {
+    let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
+    RgbImage::from_fn(cols, rows, |x, y| Rgb(colour(((rows - 1 - y) * cols + (cols - 1 - x)) as usize)))
+}
+
+/// Classes per cell in the paper's palette (white where unknown).
+pub fn bev_classes(grid: &sim::BevGrid, values: &[u8]) -> RgbImage {
+    bev_map(grid, |i| Class::from_index(values[i]).map_or([255, 255, 255], |c| c.color_rgb8()))
+}
+
+/// Green where `labels` agrees with `truth`, red where not, white where either is unknown.
+pub fn bev_errors(grid: &sim::BevGrid, labels: &[u8], truth: &[u8]) -> RgbImage {
+    bev_map(grid, |i| {
+        let (l, t) = (labels[i], truth[i]);
+        if l == sim::UNKNOWN_LABEL || t == sim::UNKNOWN_LABEL { [255, 255, 255] } else if l == t { [40, 160, 40] } else { [220, 30, 30] }
+    })
+}
+
+/// Images of the same height in a row, 10 white pixels apart.
+pub fn side_by_side(images: &[RgbImage]) -> RgbImage {
+    let h = images.iter().map(|i| i.height()).max().unwrap_or(0);
+    let w = images.iter().map(|i| i.width()).sum::<u32>() + 10 * images.len().saturating_sub(1) as u32;
+    let mut out = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let mut x = 0;
+    for img in images {
+        image::imageops::replace(&mut out, img, x as i64, 0);
+        x += img.width() + 10;
+    }
+    out
+}
+
 /// Draws `text` with the 8x8 bitmap font at (x, y), scaled by `scale`.
 pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, color: [u8; 3]) {
     use font8x8::UnicodeFonts;
