@@ -2,7 +2,7 @@
 //! scenario from a pose on the road. The adapter is whatever wgpu finds (llvmpipe on a machine
 //! without a GPU); its name is printed.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use sim::{CameraModel, CameraRenderer, Scenario, World};
 
 fn camera(c: &mut Criterion) {
@@ -10,7 +10,8 @@ fn camera(c: &mut Criterion) {
     let world = World::generate(&scenario.spec.world);
     let model = CameraModel::from_spec(&scenario.spec.sensors.camera);
     let pose = world.pose_on_road(40, 1.9).expect("the default world has a road");
-    let mut renderer = CameraRenderer::new(&world, &model, 45.0, 30.0).expect("a graphics adapter (install mesa-vulkan-drivers)");
+    let mut renderer =
+        CameraRenderer::new(&world, &model, 45.0, 30.0).expect("a graphics adapter (install mesa-vulkan-drivers)");
     eprintln!("camera adapter: {}", renderer.adapter_name());
     let mut group = c.benchmark_group("sim/camera");
     group.sample_size(20);

@@ -2,11 +2,11 @@
 //! trail, beside parry's own heightfield cast on the same rays. The pool is pinned to 2
 //! threads so figures mean "2 cores".
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parry3d::math::{Pose, Rot3, Vector};
 use parry3d::query::Ray;
 use rayon::prelude::*;
-use sim::lidar_scan::cast_scan;
+use sim::sensor::lidar::scan::cast_scan;
 use sim::{LidarModel, Scenario, World};
 
 fn forest() -> (World, LidarModel, Pose) {
@@ -21,7 +21,11 @@ fn forest() -> (World, LidarModel, Pose) {
     let a = [a[0] + 0.013, a[1] + 0.027];
     let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
     let z = world.height_at_clamped(a[0], a[1]) + model.base_from_lidar.translation.z;
-    (world, model, Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw)))
+    (
+        world,
+        model,
+        Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw)),
+    )
 }
 
 fn lidar(c: &mut Criterion) {

@@ -1,7 +1,7 @@
 //! `sim/world/*`: world generation. Inputs come from the embedded scenarios (fixed seeds); the
 //! thread pool is pinned to 2 threads so figures mean "2 cores".
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use sim::{Scenario, World};
 
 fn generate(c: &mut Criterion) {
@@ -16,7 +16,10 @@ fn generate(c: &mut Criterion) {
         b.iter(|| {
             let world = World::generate(&spec);
             assert_eq!(world.heights.len(), samples);
-            assert!(!world.objects.is_empty() && !world.roads.is_empty(), "a real world has objects and roads");
+            assert!(
+                !world.objects.is_empty() && !world.roads.is_empty(),
+                "a real world has objects and roads"
+            );
             world
         })
     });

@@ -10,14 +10,14 @@ use std::sync::Arc;
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parry3d::math::{Pose, Rot3, Vector};
-use sim::lidar_scan::cast_scan;
-use sim::scenario::PipelinePreset;
+use sim::scenario::spec::PipelinePreset;
+use sim::sensor::lidar::scan::cast_scan;
 use sim::{LidarModel, Scenario, World};
-use ufo::network::{FusionNet, Geometry, NetConfig, Variant};
-use ufo::sparse::{sparse_conv, sparse_conv_composed, ActiveSet, Rulebook};
-use ufo::voxel::{voxelise, Augment, FeatureMap, ScanInput};
+use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Variant};
+use ufo::nn::sparse::{ActiveSet, Rulebook, sparse_conv, sparse_conv_composed};
+use ufo::voxel::{Augment, FeatureMap, ScanInput, voxelise};
 
 fn scan() -> ScanInput {
     let scenario = Scenario::embedded_default();
@@ -31,8 +31,16 @@ fn scan() -> ScanInput {
     let s = cast_scan(&world, &model, &|_| pose, 0.0, 1);
     // Image features: 32 channels at 80 x 50 from a fixed seed; every point in front maps to
     // a pixel (what the camera's field of view gives is a subset; this is the upper bound).
-    let features = FeatureMap { width: 80, height: 50, channels: 32, data: (0..80 * 50 * 32).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect() };
-    let mut input = ScanInput { features, ..Default::default() };
+    let features = FeatureMap {
+        width: 80,
+        height: 50,
+        channels: 32,
+        data: (0..80 * 50 * 32).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect(),
+    };
+    let mut input = ScanInput {
+        features,
+        ..Default::default()
+    };
     for p in s.returns() {
         let v = p.position();
         input.points.push([v.x, v.y, v.z]);
@@ -50,7 +58,11 @@ fn network(c: &mut Criterion) {
     let mut group = c.benchmark_group("ufo/voxelise");
     group.sample_size(20);
     group.throughput(Throughput::Elements(input.points.len() as u64));
-    for (name, preset) in [("ci", PipelinePreset::Ci), ("lean", PipelinePreset::Lean), ("paper", PipelinePreset::Paper)] {
+    for (name, preset) in [
+        ("ci", PipelinePreset::Ci),
+        ("lean", PipelinePreset::Lean),
+        ("paper", PipelinePreset::Paper),
+    ] {
         let cfg = NetConfig::preset(preset, 32, Variant::Ufo);
         group.bench_function(format!("{name}_with_rulebooks"), |b| {
             b.iter(|| {
@@ -87,17 +99,27 @@ fn network(c: &mut Criterion) {
         let m = rules.pairs();
         let a = Tensor::<2>::random([m, ch], Distribution::Normal(0.0, 1.0), &device);
         let bm = Tensor::<2>::random([ch, ch], Distribution::Normal(0.0, 1.0), &device);
-        group.bench_function(format!("dense_matmul_same_flops_c{ch}"), |b| b.iter(|| a.clone().matmul(bm.clone()).into_data()));
+        group.bench_function(format!("dense_matmul_same_flops_c{ch}"), |b| {
+            b.iter(|| a.clone().matmul(bm.clone()).into_data())
+        });
     }
     group.finish();
 
     let mut group = c.benchmark_group("ufo/forward");
     group.sample_size(10);
-    for (name, preset) in [("ci", PipelinePreset::Ci), ("lean", PipelinePreset::Lean), ("paper", PipelinePreset::Paper)] {
+    for (name, preset) in [
+        ("ci", PipelinePreset::Ci),
+        ("lean", PipelinePreset::Lean),
+        ("paper", PipelinePreset::Paper),
+    ] {
         for variant in [Variant::Ufo, Variant::LidarOnly] {
             let cfg = NetConfig::preset(preset, 32, variant);
             let model = FusionNet::new(&cfg, &device);
-            let id = if variant == Variant::Ufo { name.to_string() } else { format!("{name}_lidar_only") };
+            let id = if variant == Variant::Ufo {
+                name.to_string()
+            } else {
+                format!("{name}_lidar_only")
+            };
             group.throughput(Throughput::Elements(1));
             group.bench_function(id, |b| {
                 b.iter(|| {

@@ -2,10 +2,10 @@
 //! future 100), lean grid (256 x 256 at 0.2 m), 8,000 labelled points a frame (about what
 //! the camera's field of view keeps of an OS1-64 scan). Inputs from a fixed seed; 2 threads.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parry3d::math::{Pose, Rot3, Vector};
 use sim::{BevGrid, UNKNOWN_LABEL};
-use ufo::pseudo::{aggregate_all, LabelledPoints, PseudoConfig};
+use ufo::pseudo::aggregate::{LabelledPoints, PseudoConfig, aggregate_all};
 
 fn pseudo(c: &mut Criterion) {
     let _ = rayon::ThreadPoolBuilder::new().num_threads(2).build_global();
@@ -13,11 +13,15 @@ fn pseudo(c: &mut Criterion) {
     let frames = 151;
     let mut state = 42u64;
     let mut next = move || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 40) as f32 / (1u64 << 24) as f32
     };
     // A vehicle driving along x at 0.5 m a frame; points on the ground ahead of it.
-    let poses: Vec<Pose> = (0..frames).map(|k| Pose::from_parts(Vector::new(0.5 * k as f32, 0.0, 1.9), Rot3::IDENTITY)).collect();
+    let poses: Vec<Pose> = (0..frames)
+        .map(|k| Pose::from_parts(Vector::new(0.5 * k as f32, 0.0, 1.9), Rot3::IDENTITY))
+        .collect();
     let points: Vec<LabelledPoints> = poses
         .iter()
         .map(|pose| {
@@ -38,8 +42,14 @@ fn pseudo(c: &mut Criterion) {
     group.throughput(Throughput::Elements(references as u64));
     group.bench_function("window150", |b| {
         b.iter(|| {
-            let out: Vec<_> = (50..50 + references).map(|t| ufo::pseudo::aggregate(&cfg, &points, &poses, t)).collect();
-            assert!(out.iter().all(|o| o.labels.iter().filter(|&&l| l != UNKNOWN_LABEL).count() > 1000), "labelled cells");
+            let out: Vec<_> = (50..50 + references)
+                .map(|t| ufo::pseudo::aggregate::aggregate(&cfg, &points, &poses, t))
+                .collect();
+            assert!(
+                out.iter()
+                    .all(|o| o.labels.iter().filter(|&&l| l != UNKNOWN_LABEL).count() > 1000),
+                "labelled cells"
+            );
             out
         })
     });

@@ -6,12 +6,12 @@ use std::path::Path;
 use anyhow::Result;
 use serde::Serialize;
 use sim::Scenario;
-use ufo::network::Variant;
+use ufo::nn::fusion::Variant;
 
 use crate::cmd_run::{prepare, train_and_predict};
 use crate::cmd_train::PredictSummary;
 use crate::cmd_train::pct;
-use crate::{png, RunOptions};
+use crate::{RunOptions, png};
 
 #[derive(Serialize)]
 struct Row<'a> {
@@ -19,7 +19,6 @@ struct Row<'a> {
     uncertainty_weighted: bool,
     result: &'a PredictSummary,
 }
-
 
 fn cells(r: &PredictSummary) -> String {
     format!(
@@ -44,7 +43,13 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     ];
     let mut results = Vec::new();
     for (k, &(variant, weighted)) in runs.iter().enumerate() {
-        eprintln!("[ablation {}/{}] {}{}", k + 1, runs.len(), variant.name(), if weighted { "" } else { " (plain loss)" });
+        eprintln!(
+            "[ablation {}/{}] {}{}",
+            k + 1,
+            runs.len(),
+            variant.name(),
+            if weighted { "" } else { " (plain loss)" }
+        );
         results.push(train_and_predict(&p, out, variant, weighted, opt)?.1);
     }
     let get = |v: Variant, w: bool| &results[runs.iter().position(|&r| r == (v, w)).expect("run")];
@@ -52,12 +57,21 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     let mut md = format!("# Ablations on `{}`\n\n", scenario.name);
     md.push_str(&format!(
         "{} training frames (every {}th), {} epoch(s), `{}` segmenter; {} evaluation frames. Figures in %.\n\n",
-        p.train_frames.len(), opt.train_stride, opt.epochs, opt.segmenter, p.eval_frames.len()
+        p.train_frames.len(),
+        opt.train_stride,
+        opt.epochs,
+        opt.segmenter,
+        p.eval_frames.len()
     ));
     md.push_str("## Table II: modules\n\n| Semantic fusion | Uncertainty-aware loss | mIoU (pseudo) | Acc (pseudo) | mIoU (exact) | Acc (exact) |\n|---|---|---|---|---|---|\n");
     for (fusion, weighted) in [(false, false), (false, true), (true, false), (true, true)] {
         let v = if fusion { Variant::Ufo } else { Variant::LidarOnly };
-        md.push_str(&format!("| {} | {} | {} |\n", mark(fusion), mark(weighted), cells(get(v, weighted))));
+        md.push_str(&format!(
+            "| {} | {} | {} |\n",
+            mark(fusion),
+            mark(weighted),
+            cells(get(v, weighted))
+        ));
     }
     md.push_str("\n## Table III: fusion method (plain loss)\n\n| Fusion method | mIoU (pseudo) | Acc (pseudo) | mIoU (exact) | Acc (exact) |\n|---|---|---|---|---|\n");
     for (label, v) in [
@@ -68,7 +82,15 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     ] {
         md.push_str(&format!("| {label} | {} |\n", cells(get(v, false))));
     }
-    let rows: Vec<Row> = runs.iter().zip(&results).map(|(&(variant, w), r)| Row { variant, uncertainty_weighted: w, result: r }).collect();
+    let rows: Vec<Row> = runs
+        .iter()
+        .zip(&results)
+        .map(|(&(variant, w), r)| Row {
+            variant,
+            uncertainty_weighted: w,
+            result: r,
+        })
+        .collect();
     png::write_atomic(&out.join("ablation.md"), &md)?;
     png::write_atomic(&out.join("ablation.json"), &serde_json::to_string_pretty(&rows)?)?;
     Ok(md)

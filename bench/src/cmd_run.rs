@@ -6,11 +6,11 @@ use std::time::Instant;
 use anyhow::Result;
 use serde::Serialize;
 use sim::{BevGrid, Scenario};
-use ufo::network::Variant;
+use ufo::nn::fusion::Variant;
 
 use crate::cmd_pseudo::{self, ImageSegmenter, SequenceAudit};
-use crate::cmd_train::{self, pct, PredictSummary, SplitFrame, TrainOptions, TrainSummary};
-use crate::{cmd_simulate, png, RunOptions};
+use crate::cmd_train::{self, PredictSummary, SplitFrame, TrainOptions, TrainSummary, pct};
+use crate::{RunOptions, cmd_simulate, png};
 
 /// `metrics.json`.
 #[derive(Serialize)]
@@ -65,17 +65,43 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     let (grid, train_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
     let (_, eval_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
     lap("image features", &mut t);
-    Ok(Prepared { seg, grid, train_frames, eval_frames, audit, frames, sim_secs, sim_latency: sim.latency, stages })
+    Ok(Prepared {
+        seg,
+        grid,
+        train_frames,
+        eval_frames,
+        audit,
+        frames,
+        sim_secs,
+        sim_latency: sim.latency,
+        stages,
+    })
 }
 
 /// Trains one variant and predicts the evaluation frames with it.
-pub fn train_and_predict(p: &Prepared, out: &Path, variant: Variant, weighted: bool, opt: &RunOptions) -> Result<(TrainSummary, PredictSummary)> {
+pub fn train_and_predict(
+    p: &Prepared,
+    out: &Path,
+    variant: Variant,
+    weighted: bool,
+    opt: &RunOptions,
+) -> Result<(TrainSummary, PredictSummary)> {
     let name = format!("{}{}", variant.name(), if weighted { "" } else { "_plain" });
-    let o = TrainOptions { variant, uncertainty_weighted: weighted, epochs: Some(opt.epochs) };
+    let o = TrainOptions {
+        variant,
+        uncertainty_weighted: weighted,
+        epochs: Some(opt.epochs),
+    };
     let model_dir = out.join("models").join(&name);
     let trained = cmd_train::train_on(&p.train_frames, &p.grid, &p.seg, &model_dir, &o)?;
     let model = cmd_train::load_model(&model_dir)?;
-    let predicted = cmd_train::predict_on(&p.eval_frames, &p.grid, &model, &name, &out.join("predictions").join(&name))?;
+    let predicted = cmd_train::predict_on(
+        &p.eval_frames,
+        &p.grid,
+        &model,
+        &name,
+        &out.join("predictions").join(&name),
+    )?;
     Ok((trained, predicted))
 }
 
@@ -110,7 +136,9 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames (every {}th), {} epoch(s); {} evaluation frames (every {}th).\n\n",
         frames, frames as f64 / sim_secs.max(1e-9), opt.segmenter, train_frames.len(), opt.train_stride, opt.epochs, eval_frames.len(), opt.eval_stride
     ));
-    report.push_str("## Table I: BEV terrain classification (%), against pseudo truth (the paper's protocol) and exact truth\n\n");
+    report.push_str(
+        "## Table I: BEV terrain classification (%), against pseudo truth (the paper's protocol) and exact truth\n\n",
+    );
     report.push_str(&table);
     report.push_str("\nAcc = overall accuracy (sum TP / sum (TP + FP)); mean prec. = what BEVNet's code calls acc; n/a = class absent from truth and prediction.\n\n");
     report.push_str("## Pseudo-label audit\n\n| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) |\n|---|---|---|---|---|---|\n");
@@ -118,17 +146,27 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         let r = &a.audit;
         report.push_str(&format!(
             "| {} | {} | {} | {} | {} | {} |\n",
-            a.sequence, pct(r.accuracy_vs_exact_aggregated), pct(r.mean_iou_vs_exact_aggregated), pct(r.accuracy_vs_world), pct(r.mean_iou_vs_world),
+            a.sequence,
+            pct(r.accuracy_vs_exact_aggregated),
+            pct(r.mean_iou_vs_exact_aggregated),
+            pct(r.accuracy_vs_world),
+            pct(r.mean_iou_vs_world),
             r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}"))
         ));
     }
     report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
     for l in &p.sim_latency {
-        report.push_str(&format!("| simulation | {} | {:.1} | {:.1} |\n", l.stage, l.median_ms, l.p99_ms));
+        report.push_str(&format!(
+            "| simulation | {} | {:.1} | {:.1} |\n",
+            l.stage, l.median_ms, l.p99_ms
+        ));
     }
     for p in &predicted {
         for l in &p.latency {
-            report.push_str(&format!("| {} | {} | {:.1} | {:.1} |\n", p.method, l.stage, l.median_ms, l.p99_ms));
+            report.push_str(&format!(
+                "| {} | {} | {:.1} | {:.1} |\n",
+                p.method, l.stage, l.median_ms, l.p99_ms
+            ));
         }
     }
     report.push_str("\n## Stages\n\n");
@@ -148,5 +186,8 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
     println!("{report}");
     println!("run folder: {}", out.display());
-    Ok(RunResult { audit: p.audit, methods: predicted })
+    Ok(RunResult {
+        audit: p.audit,
+        methods: predicted,
+    })
 }

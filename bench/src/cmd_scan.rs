@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
 use serde::Serialize;
-use sim::lidar_scan::{cast_scan, class_histogram};
+use sim::sensor::lidar::scan::{cast_scan, class_histogram};
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
 
 use crate::png;
@@ -33,16 +33,27 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     let spec = &scenario.spec;
     eprintln!("generating world of scenario '{}'...", scenario.name);
     let world = World::generate(&spec.world);
-    anyhow::ensure!(!world.roads.is_empty(), "{}: scan needs a road to stand on (world.roads.loops >= 1)", scenario.origin);
+    anyhow::ensure!(
+        !world.roads.is_empty(),
+        "{}: scan needs a road to stand on (world.roads.loops >= 1)",
+        scenario.origin
+    );
     let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
     let camera = CameraModel::from_spec(&spec.sensors.camera);
-    let k = (s_m.max(0.0) / sim::road::ROAD_SAMPLE_M) as usize;
-    let pose = world.pose_on_road(k, lidar.base_from_lidar.translation.z).context("scan needs a road")?;
+    let k = (s_m.max(0.0) / sim::world::road::ROAD_SAMPLE_M) as usize;
+    let pose = world
+        .pose_on_road(k, lidar.base_from_lidar.translation.z)
+        .context("scan needs a road")?;
 
     let start = Instant::now();
     let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);
     let lidar_ms = start.elapsed().as_secs_f64() * 1e3;
-    let mut renderer = CameraRenderer::new(&world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
+    let mut renderer = CameraRenderer::new(
+        &world,
+        &camera,
+        spec.sensors.camera.sun_elevation_deg,
+        spec.sensors.camera.sun_azimuth_deg,
+    )?;
     let mut frame = renderer.render(&world, &pose, 0.0)?; // warm-up (shader compilation)
     let start = Instant::now();
     for _ in 0..10 {
@@ -53,8 +64,13 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     let (w, h) = (frame.width, frame.height);
     let rgb = RgbImage::from_raw(w, h, frame.rgb.clone()).context("rgb size")?;
     png::save_atomic(&rgb, &out.join("camera_rgb.png"))?;
-    let label = RgbImage::from_fn(w, h, |x, y| Rgb(Class::from_index(frame.label[(y * w + x) as usize]).map_or([255, 255, 255], |c| c.color_rgb8())));
-    png::save_atomic(&png::with_legend(&label, &png::class_legend(), "exact label image"), &out.join("camera_label.png"))?;
+    let label = RgbImage::from_fn(w, h, |x, y| {
+        Rgb(Class::from_index(frame.label[(y * w + x) as usize]).map_or([255, 255, 255], |c| c.color_rgb8()))
+    });
+    png::save_atomic(
+        &png::with_legend(&label, &png::class_legend(), "exact label image"),
+        &out.join("camera_label.png"),
+    )?;
     let max_depth = 80.0f32;
     let depth = RgbImage::from_fn(w, h, |x, y| {
         let d = frame.depth_m[(y * w + x) as usize];
@@ -64,7 +80,19 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
         let t = (d / max_depth).clamp(0.0, 1.0);
         Rgb(png::turbo(t))
     });
-    png::save_atomic(&png::with_legend(&depth, &[(png::turbo(0.0), "0 m".into()), (png::turbo(0.5), "40 m".into()), (png::turbo(1.0), ">= 80 m".into()), ([255, 255, 255], "sky".into())], "depth along the optical axis"), &out.join("camera_depth.png"))?;
+    png::save_atomic(
+        &png::with_legend(
+            &depth,
+            &[
+                (png::turbo(0.0), "0 m".into()),
+                (png::turbo(0.5), "40 m".into()),
+                (png::turbo(1.0), ">= 80 m".into()),
+                ([255, 255, 255], "sky".into()),
+            ],
+            "depth along the optical axis",
+        ),
+        &out.join("camera_depth.png"),
+    )?;
     // The scan projected into the camera, over the RGB, coloured by exact class.
     let mut overlay = rgb.clone();
     for p in scan.returns() {
@@ -74,7 +102,14 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
         }
     }
     png::save_atomic(&overlay, &out.join("camera_lidar_overlay.png"))?;
-    png::save_atomic(&png::with_legend(&bev_points(&scan, 60.0, 8), &png::class_legend(), "LiDAR returns from above, by exact class (forward up, 60 m)"), &out.join("lidar_bev.png"))?;
+    png::save_atomic(
+        &png::with_legend(
+            &bev_points(&scan, 60.0, 8),
+            &png::class_legend(),
+            "LiDAR returns from above, by exact class (forward up, 60 m)",
+        ),
+        &out.join("lidar_bev.png"),
+    )?;
 
     // The exact BEV truth of this pose on the scenario's pipeline grid, forward up.
     let grid = sim::BevGrid::for_preset(spec.pipeline.preset);
@@ -87,14 +122,20 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     let scale = (512 / rows.max(1)).max(1);
     let bev = image::imageops::resize(&bev, cols * scale, rows * scale, image::imageops::FilterType::Nearest);
     let title = format!("exact BEV truth, {} m cells, x forward (up), y left", grid.cell_size_m);
-    png::save_atomic(&png::with_legend(&bev, &png::class_legend(), &title), &out.join("bev_truth.png"))?;
+    png::save_atomic(
+        &png::with_legend(&bev, &png::class_legend(), &title),
+        &out.join("bev_truth.png"),
+    )?;
 
     let hist = class_histogram(&scan);
     let summary = ScanSummary {
         scenario: scenario.name.clone(),
         rays: scan.points.len(),
         returns: scan.returns().count(),
-        returns_per_class: Class::ALL.iter().map(|c| (c.name().to_string(), hist[c.index() as usize])).collect(),
+        returns_per_class: Class::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), hist[c.index() as usize]))
+            .collect(),
         lidar_ms,
         camera_ms,
         camera_triangles: [renderer.stats().dynamic_triangles, renderer.stats().static_triangles],
@@ -112,7 +153,13 @@ fn bev_points(scan: &Scan, range_m: f32, px_per_m: u32) -> RgbImage {
     for p in scan.returns() {
         let (col, row) = ((range_m - p.y) * px_per_m as f32, (range_m - p.x) * px_per_m as f32);
         if col >= 0.0 && row >= 0.0 && (col as u32) < size && (row as u32) < size {
-            let c = Class::from_index(p.class).map_or([0, 0, 0], |c| if c == Class::Tree { [60, 140, 60] } else { c.color_rgb8() });
+            let c = Class::from_index(p.class).map_or([0, 0, 0], |c| {
+                if c == Class::Tree {
+                    [60, 140, 60]
+                } else {
+                    c.color_rgb8()
+                }
+            });
             img.put_pixel(col as u32, row as u32, Rgb(c));
         }
     }
@@ -120,8 +167,19 @@ fn bev_points(scan: &Scan, range_m: f32, px_per_m: u32) -> RgbImage {
 }
 
 pub fn print(s: &ScanSummary, out: &Path) {
-    println!("scan '{}': {} rays, {} returns, LiDAR {:.1} ms, camera {:.1} ms on {}", s.scenario, s.rays, s.returns, s.lidar_ms, s.camera_ms, s.camera_adapter);
-    let per: Vec<String> = s.returns_per_class.iter().filter(|(_, n)| *n > 0).map(|(c, n)| format!("{c} {n}")).collect();
+    println!(
+        "scan '{}': {} rays, {} returns, LiDAR {:.1} ms, camera {:.1} ms on {}",
+        s.scenario, s.rays, s.returns, s.lidar_ms, s.camera_ms, s.camera_adapter
+    );
+    let per: Vec<String> = s
+        .returns_per_class
+        .iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(c, n)| format!("{c} {n}"))
+        .collect();
     println!("returns by class: {}", per.join(", "));
-    println!("wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev,bev_truth}}.png and scan.json", out.display());
+    println!(
+        "wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev,bev_truth}}.png and scan.json",
+        out.display()
+    );
 }

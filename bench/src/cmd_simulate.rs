@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use sim::drive::routes;
-use sim::record_mcap::Recorder;
+use sim::record::mcap::Recorder;
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
 
@@ -42,7 +42,11 @@ pub struct SimulateSummary {
 
 pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSummary> {
     let spec = &scenario.spec;
-    anyhow::ensure!(spec.world.roads.loops >= 1, "{}: drive.path = road_loop needs a road loop: set world.roads.loops >= 1", scenario.origin);
+    anyhow::ensure!(
+        spec.world.roads.loops >= 1,
+        "{}: drive.path = road_loop needs a road loop: set world.roads.loops >= 1",
+        scenario.origin
+    );
     let seq_dir = out.join("sequences");
     std::fs::create_dir_all(&seq_dir).with_context(|| format!("creating {}", seq_dir.display()))?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
@@ -56,11 +60,19 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         .iter()
         .enumerate()
         .map(|(k, r)| (format!("train_{k:02}"), "train", *r))
-        .chain(eval.iter().enumerate().map(|(k, r)| (format!("eval_{k:02}"), "eval", *r)))
+        .chain(
+            eval.iter()
+                .enumerate()
+                .map(|(k, r)| (format!("eval_{k:02}"), "eval", *r)),
+        )
         .collect();
     let total = plan.len() * spec.drive.frames as usize;
     let bar = ProgressBar::new(total as u64);
-    bar.set_style(ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames, {per_sec}, ETA {eta}").expect("template").progress_chars("=> "));
+    bar.set_style(
+        ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames, {per_sec}, ETA {eta}")
+            .expect("template")
+            .progress_chars("=> "),
+    );
     let sense_start = Instant::now();
     let mut sequences = Vec::new();
     let mut times: [Vec<f64>; 3] = Default::default();
@@ -106,12 +118,18 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
                 bar.inc(1);
             }
             drop(tx);
-            writer.join().map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
+            writer
+                .join()
+                .map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
         })?;
         if rellis {
-            sim::record_rellis::export(&out.join("rellis").join(name), &frames)?;
+            sim::record::rellis::export(&out.join("rellis").join(name), &frames)?;
         }
-        let length = drive.frames.windows(2).map(|w| (w[1].world_from_lidar.translation - w[0].world_from_lidar.translation).length()).sum();
+        let length = drive
+            .frames
+            .windows(2)
+            .map(|w| (w[1].world_from_lidar.translation - w[0].world_from_lidar.translation).length())
+            .sum();
         sequences.push(SequenceSummary {
             name: name.clone(),
             role: role.to_string(),
@@ -131,18 +149,33 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         crate::cmd_train::latency("BEV truth", truth),
     ];
     let summary = SimulateSummary {
-        scenario: scenario.name.clone(), adapter: sim.adapter_name().to_string(), sequences, frames: total, seconds,
-        frames_per_s: total as f64 / seconds.max(1e-9), world_secs, latency,
+        scenario: scenario.name.clone(),
+        adapter: sim.adapter_name().to_string(),
+        sequences,
+        frames: total,
+        seconds,
+        frames_per_s: total as f64 / seconds.max(1e-9),
+        world_secs,
+        latency,
     };
     png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
 }
 
 pub fn print(s: &SimulateSummary, out: &Path) {
-    println!("simulated '{}': {} frames in {:.1} s ({:.1} frames/s: physics + LiDAR + camera + truth + recording; world {:.1} s) on {}", s.scenario, s.frames, s.seconds, s.frames_per_s, s.world_secs, s.adapter);
-    println!("{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}", "sequence", "role", "frames", "path m", "max error m", "wheels");
+    println!(
+        "simulated '{}': {} frames in {:.1} s ({:.1} frames/s: physics + LiDAR + camera + truth + recording; world {:.1} s) on {}",
+        s.scenario, s.frames, s.seconds, s.frames_per_s, s.world_secs, s.adapter
+    );
+    println!(
+        "{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}",
+        "sequence", "role", "frames", "path m", "max error m", "wheels"
+    );
     for q in &s.sequences {
-        println!("{:<10} {:<6} {:>7} {:>9.1} {:>13.2} {:>7}", q.name, q.role, q.frames, q.path_length_m, q.max_path_error_m, q.min_wheels_in_contact);
+        println!(
+            "{:<10} {:<6} {:>7} {:>9.1} {:>13.2} {:>7}",
+            q.name, q.role, q.frames, q.path_length_m, q.max_path_error_m, q.min_wheels_in_contact
+        );
     }
     println!("wrote {}/sequences/*.mcap and simulate.json", out.display());
 }

@@ -8,14 +8,14 @@ use anyhow::{Context, Result};
 use burn::prelude::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use sim::scenario::PipelinePreset;
+use sim::scenario::spec::PipelinePreset;
 use sim::{BevGrid, Class};
-use ufo::network::{FusionNet, Geometry, NetConfig, Variant};
-use ufo::train::{train, TrainConfig, TrainReport, TrainSample};
-use ufo::voxel::{voxelise, Augment, ScanInput};
 use ufo::ConfusionMatrix;
+use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Variant};
+use ufo::train::{TrainConfig, TrainReport, TrainSample, train};
+use ufo::voxel::{Augment, ScanInput, voxelise};
 
-use crate::cmd_pseudo::{recordings, ImageSegmenter};
+use crate::cmd_pseudo::{ImageSegmenter, recordings};
 use crate::png;
 
 /// One frame of a split: the network's input, its pseudo-labels, the exact world truth.
@@ -30,7 +30,10 @@ pub struct SplitFrame {
 
 fn bar(len: usize, what: &str) -> ProgressBar {
     let b = ProgressBar::new(len as u64);
-    b.set_style(ProgressStyle::with_template(&format!("{what:>12} [{{bar:30}}] {{pos}}/{{len}} {{msg}} ETA {{eta}}")).expect("template"));
+    b.set_style(
+        ProgressStyle::with_template(&format!("{what:>12} [{{bar:30}}] {{pos}}/{{len}} {{msg}} ETA {{eta}}"))
+            .expect("template"),
+    );
     b
 }
 
@@ -39,25 +42,49 @@ pub fn preset_of(grid: &BevGrid) -> Result<PipelinePreset> {
     [PipelinePreset::Paper, PipelinePreset::Lean, PipelinePreset::Ci]
         .into_iter()
         .find(|p| BevGrid::for_preset(*p) == *grid)
-        .with_context(|| format!("pseudo-label grid {grid:?} is not the grid of a preset (paper 0.1 m, lean 0.2 m, ci 0.4 m)"))
+        .with_context(|| {
+            format!("pseudo-label grid {grid:?} is not the grid of a preset (paper 0.1 m, lean 0.2 m, ci 0.4 m)")
+        })
 }
 
 /// Frames of the recordings whose name starts with `prefix`, every `stride`-th, with the
 /// pseudo-labels of `labels/SEQUENCE/labels.safetensors`.
-pub fn load_split(input: &Path, labels: &Path, seg: &ImageSegmenter, prefix: &str, stride: usize) -> Result<(BevGrid, Vec<SplitFrame>)> {
-    let files: Vec<PathBuf> =
-        recordings(input)?.into_iter().filter(|p| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with(prefix))).collect();
+pub fn load_split(
+    input: &Path,
+    labels: &Path,
+    seg: &ImageSegmenter,
+    prefix: &str,
+    stride: usize,
+) -> Result<(BevGrid, Vec<SplitFrame>)> {
+    let files: Vec<PathBuf> = recordings(input)?
+        .into_iter()
+        .filter(|p| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with(prefix)))
+        .collect();
     anyhow::ensure!(!files.is_empty(), "{}: no {prefix}_* recordings", input.display());
     let mut grid = None;
     let mut out = Vec::new();
     for file in files {
-        let name = file.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
         let label_path = labels.join(&name).join("labels.safetensors");
-        let (g, pseudo) = ufo::labels::load(&label_path).with_context(|| "run `ufo-bench pseudo-label` on these recordings first")?;
-        anyhow::ensure!(grid.is_none_or(|x| x == g), "{}: grid differs from the other sequences'", label_path.display());
+        let (g, pseudo) = ufo::pseudo::labels::load(&label_path)
+            .with_context(|| "run `ufo-bench pseudo-label` on these recordings first")?;
+        anyhow::ensure!(
+            grid.is_none_or(|x| x == g),
+            "{}: grid differs from the other sequences'",
+            label_path.display()
+        );
         grid = Some(g);
-        let frames = sim::record_mcap::read(&file)?;
-        anyhow::ensure!(frames.len() == pseudo.len(), "{}: {} frames of labels for {} recorded frames", label_path.display(), pseudo.len(), frames.len());
+        let frames = sim::record::mcap::read(&file)?;
+        anyhow::ensure!(
+            frames.len() == pseudo.len(),
+            "{}: {} frames of labels for {} recorded frames",
+            label_path.display(),
+            pseudo.len(),
+            frames.len()
+        );
         let b = bar(frames.len().div_ceil(stride.max(1)), "features");
         b.set_message(name.clone());
         for (k, f) in frames.iter().enumerate().step_by(stride.max(1)) {
@@ -69,7 +96,11 @@ pub fn load_split(input: &Path, labels: &Path, seg: &ImageSegmenter, prefix: &st
             out.push(SplitFrame {
                 sequence: name.clone(),
                 index: k,
-                sample: TrainSample { scan, labels: p.labels.clone(), uncertainty: p.uncertainty.clone() },
+                sample: TrainSample {
+                    scan,
+                    labels: p.labels.clone(),
+                    uncertainty: p.uncertainty.clone(),
+                },
                 exact: f.bev_truth.as_ref().map(|t| t.labels.clone()),
                 features_ms,
             });
@@ -101,7 +132,13 @@ pub struct TrainOptions {
 
 /// Trains on the `train_*` recordings and writes `model.safetensors`, `config.json`,
 /// `train.json` and `checkpoint/` (resumable) into `out`.
-pub fn train_on(frames: &[SplitFrame], grid: &BevGrid, seg: &ImageSegmenter, out: &Path, opt: &TrainOptions) -> Result<TrainSummary> {
+pub fn train_on(
+    frames: &[SplitFrame],
+    grid: &BevGrid,
+    seg: &ImageSegmenter,
+    out: &Path,
+    opt: &TrainOptions,
+) -> Result<TrainSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let preset = preset_of(grid)?;
     let net = NetConfig::preset(preset, seg.feature_channels(), opt.variant);
@@ -116,10 +153,19 @@ pub fn train_on(frames: &[SplitFrame], grid: &BevGrid, seg: &ImageSegmenter, out
     }
     let samples: Vec<TrainSample> = frames.iter().map(|f| f.sample.clone()).collect();
     let total = cfg.epochs * cfg.steps_per_epoch(samples.len());
-    let label = format!("{}{}", opt.variant.name(), if opt.uncertainty_weighted { "" } else { " (plain)" });
+    let label = format!(
+        "{}{}",
+        opt.variant.name(),
+        if opt.uncertainty_weighted { "" } else { " (plain)" }
+    );
     let b = bar(total, "train");
     b.set_prefix(label.clone());
-    eprintln!("training {label} ({} preset) on {} frames: {total} steps of {}", net.preset, samples.len(), cfg.batch);
+    eprintln!(
+        "training {label} ({} preset) on {} frames: {total} steps of {}",
+        net.preset,
+        samples.len(),
+        cfg.batch
+    );
     let (model, report) = train(&net, &cfg, &samples, Some(&out.join("checkpoint")), None, &mut |s| {
         b.set_position(s.step as u64);
         b.set_message(format!("loss {:.3}, {:.1} frames/s", s.loss, s.frames_per_s));
@@ -127,7 +173,14 @@ pub fn train_on(frames: &[SplitFrame], grid: &BevGrid, seg: &ImageSegmenter, out
     b.finish_and_clear();
     ufo::train::save_weights(&model, &out.join("model.safetensors"))?;
     png::write_atomic(&out.join("config.json"), &serde_json::to_string_pretty(&net)?)?;
-    let summary = TrainSummary { variant: opt.variant, uncertainty_weighted: opt.uncertainty_weighted, frames: samples.len(), net, train: cfg, report };
+    let summary = TrainSummary {
+        variant: opt.variant,
+        uncertainty_weighted: opt.uncertainty_weighted,
+        frames: samples.len(),
+        net,
+        train: cfg,
+        report,
+    };
     png::write_atomic(&out.join("train.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
 }
@@ -166,8 +219,18 @@ pub struct Latency {
 
 pub fn latency(stage: &str, mut ms: Vec<f64>) -> Latency {
     ms.sort_by(f64::total_cmp);
-    let q = |p: f64| if ms.is_empty() { f64::NAN } else { ms[((ms.len() - 1) as f64 * p).round() as usize] };
-    Latency { stage: stage.into(), median_ms: q(0.5), p99_ms: q(0.99) }
+    let q = |p: f64| {
+        if ms.is_empty() {
+            f64::NAN
+        } else {
+            ms[((ms.len() - 1) as f64 * p).round() as usize]
+        }
+    };
+    Latency {
+        stage: stage.into(),
+        median_ms: q(0.5),
+        p99_ms: q(0.99),
+    }
 }
 
 /// What `predict` reports (also `predict.json`).
@@ -181,7 +244,13 @@ pub struct PredictSummary {
 }
 
 /// Predicts every frame from its one scan and one image, scores, writes PNGs every 25 frames.
-pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, method: &str, out: &Path) -> Result<PredictSummary> {
+pub fn predict_on(
+    frames: &[SplitFrame],
+    grid: &BevGrid,
+    model: &FusionNet,
+    method: &str,
+    out: &Path,
+) -> Result<PredictSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let cfg = &model.config;
     let (mut vs_pseudo, mut vs_exact) = (ConfusionMatrix::default(), ConfusionMatrix::default());
@@ -213,25 +282,45 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
                     png::bev_classes(grid, exact),
                     png::bev_errors(grid, &pred, exact),
                 ]);
-                let title = format!("{method}: prediction | pseudo truth | exact truth | error vs exact (green ok, red wrong); forward up");
-                png::save_atomic(&png::with_legend(&side, &png::class_legend(), &title), &out.join(format!("{}_{:06}.png", f.sequence, f.index)))?;
+                let title = format!(
+                    "{method}: prediction | pseudo truth | exact truth | error vs exact (green ok, red wrong); forward up"
+                );
+                png::save_atomic(
+                    &png::with_legend(&side, &png::class_legend(), &title),
+                    &out.join(format!("{}_{:06}.png", f.sequence, f.index)),
+                )?;
             }
         }
         b.inc(1);
     }
     b.finish_and_clear();
     let t_feat: Vec<f64> = frames.iter().map(|f| f.features_ms).collect();
-    let total: Vec<f64> = t_vox.iter().zip(&t_geo).zip(&t_net).zip(&t_feat).map(|(((a, b), c), d)| a + b + c + d).collect();
+    let total: Vec<f64> = t_vox
+        .iter()
+        .zip(&t_geo)
+        .zip(&t_net)
+        .zip(&t_feat)
+        .map(|(((a, b), c), d)| a + b + c + d)
+        .collect();
     let summary = PredictSummary {
         method: method.into(),
         frames: frames.len(),
         against_pseudo: Score::of(&vs_pseudo),
         against_exact: Score::of(&vs_exact),
-        latency: [latency("image features", t_feat), latency("voxelise", t_vox), latency("rulebooks", t_geo)]
-            .into_iter()
-            .chain(FusionNet::STAGES.iter().zip(t_stage).map(|(name, ms)| latency(&format!("  {name}"), ms)))
-            .chain([latency("network forward", t_net), latency("whole", total)])
-            .collect(),
+        latency: [
+            latency("image features", t_feat),
+            latency("voxelise", t_vox),
+            latency("rulebooks", t_geo),
+        ]
+        .into_iter()
+        .chain(
+            FusionNet::STAGES
+                .iter()
+                .zip(t_stage)
+                .map(|(name, ms)| latency(&format!("  {name}"), ms)),
+        )
+        .chain([latency("network forward", t_net), latency("whole", total)])
+        .collect(),
     };
     png::write_atomic(&out.join("predict.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
@@ -240,9 +329,13 @@ pub fn predict_on(frames: &[SplitFrame], grid: &BevGrid, model: &FusionNet, meth
 /// Loads a trained model folder (`config.json`, `model.safetensors`).
 pub fn load_model(dir: &Path) -> Result<FusionNet> {
     let path = dir.join("config.json");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("reading {} (run `ufo-bench train` first)", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("reading {} (run `ufo-bench train` first)", path.display()))?;
     let net: NetConfig = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(ufo::train::load_weights(FusionNet::new(&net, &Device::flex()), &dir.join("model.safetensors"))?)
+    Ok(ufo::train::load_weights(
+        FusionNet::new(&net, &Device::flex()),
+        &dir.join("model.safetensors"),
+    )?)
 }
 
 /// A share as a percentage with one decimal, or n/a.
@@ -261,7 +354,13 @@ pub fn table(rows: &[&PredictSummary]) -> String {
     s.push('\n');
     for r in rows {
         for (truth, score) in [("pseudo", &r.against_pseudo), ("exact", &r.against_exact)] {
-            s.push_str(&format!("| {} | {truth} | {} | {} | {} |", r.method, pct(score.accuracy), pct(score.mean_iou), pct(score.mean_precision)));
+            s.push_str(&format!(
+                "| {} | {truth} | {} | {} | {} |",
+                r.method,
+                pct(score.accuracy),
+                pct(score.mean_iou),
+                pct(score.mean_precision)
+            ));
             for v in &score.iou {
                 s.push_str(&format!(" {} |", pct(*v)));
             }

@@ -32,7 +32,10 @@ pub struct WorldSummary {
 pub fn run(scenario: &Scenario, out: &Path) -> Result<(World, WorldSummary)> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let spec = &scenario.spec.world;
-    eprintln!("generating world of scenario '{}' ({} x {} m at {} m cells)...", scenario.name, spec.size_x_m, spec.size_y_m, spec.cell_size_m);
+    eprintln!(
+        "generating world of scenario '{}' ({} x {} m at {} m cells)...",
+        scenario.name, spec.size_x_m, spec.size_y_m, spec.cell_size_m
+    );
     let start = Instant::now();
     let world = World::generate(spec);
     let generate_secs = start.elapsed().as_secs_f64();
@@ -41,11 +44,20 @@ pub fn run(scenario: &Scenario, out: &Path) -> Result<(World, WorldSummary)> {
     let g = world.grid;
     let step = g.nx.max(g.ny).div_ceil(2048);
     let classes = png::grid_image(g.nx, g.ny, step, |i| world.class_map[i].color_rgb8());
-    let title = format!("{}: top-surface classes, {} x {} m, north up", scenario.name, spec.size_x_m, spec.size_y_m);
-    png::save_atomic(&png::with_legend(&classes, &png::class_legend(), &title), &out.join("class_map.png"))?;
+    let title = format!(
+        "{}: top-surface classes, {} x {} m, north up",
+        scenario.name, spec.size_x_m, spec.size_y_m
+    );
+    png::save_atomic(
+        &png::with_legend(&classes, &png::class_legend(), &title),
+        &out.join("class_map.png"),
+    )?;
     let ground = png::grid_image(g.nx, g.ny, step, |i| world.ground[i].color_rgb8());
     let title = format!("{}: ground materials (objects removed)", scenario.name);
-    png::save_atomic(&png::with_legend(&ground, &png::class_legend(), &title), &out.join("ground_map.png"))?;
+    png::save_atomic(
+        &png::with_legend(&ground, &png::class_legend(), &title),
+        &out.join("ground_map.png"),
+    )?;
     let (shaded, lo, hi) = png::shaded_heights(&world.heights, g.nx, g.ny, g.cell_size_m, step);
     let entries = vec![
         ([90, 120, 70], format!("{lo:.1} m")),
@@ -53,7 +65,10 @@ pub fn run(scenario: &Scenario, out: &Path) -> Result<(World, WorldSummary)> {
         ([240, 230, 230], format!("{hi:.1} m")),
     ];
     let title = format!("{}: shaded relief, height {lo:.1} .. {hi:.1} m", scenario.name);
-    png::save_atomic(&png::with_legend(&shaded, &entries, &title), &out.join("height_map.png"))?;
+    png::save_atomic(
+        &png::with_legend(&shaded, &entries, &title),
+        &out.join("height_map.png"),
+    )?;
     png::write_atomic(&out.join("world.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok((world, summary))
 }
@@ -66,8 +81,19 @@ fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSum
     }
     let n = world.class_map.len() as f64;
     let ground = world.ground_coverage();
-    let kinds = [ObjectKind::Tree, ObjectKind::Bush, ObjectKind::Rock, ObjectKind::Log, ObjectKind::Pole, ObjectKind::Fence, ObjectKind::Building];
-    let (lo, hi) = world.heights.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &h| (a.min(h), b.max(h)));
+    let kinds = [
+        ObjectKind::Tree,
+        ObjectKind::Bush,
+        ObjectKind::Rock,
+        ObjectKind::Log,
+        ObjectKind::Pole,
+        ObjectKind::Fence,
+        ObjectKind::Building,
+    ];
+    let (lo, hi) = world
+        .heights
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &h| (a.min(h), b.max(h)));
     WorldSummary {
         scenario: scenario.name.clone(),
         size_m: [spec.size_x_m, spec.size_y_m],
@@ -76,9 +102,25 @@ fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSum
         fingerprint: format!("{:016x}", world.fingerprint()),
         generate_secs,
         height_range_m: [lo, hi],
-        ground_coverage: Class::ALL.iter().map(|c| (c.name().to_string(), ground[c.index() as usize])).filter(|(_, f)| *f > 0.0).collect(),
-        top_surface_coverage: Class::ALL.iter().map(|c| (c.name().to_string(), top[c.index() as usize] as f64 / n)).filter(|(_, f)| *f > 0.0).collect(),
-        objects: kinds.iter().map(|k| (k.name().to_string(), world.objects.iter().filter(|o| o.kind == *k).count())).collect(),
+        ground_coverage: Class::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), ground[c.index() as usize]))
+            .filter(|(_, f)| *f > 0.0)
+            .collect(),
+        top_surface_coverage: Class::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), top[c.index() as usize] as f64 / n))
+            .filter(|(_, f)| *f > 0.0)
+            .collect(),
+        objects: kinds
+            .iter()
+            .map(|k| {
+                (
+                    k.name().to_string(),
+                    world.objects.iter().filter(|o| o.kind == *k).count(),
+                )
+            })
+            .collect(),
         actors: world.actors.len(),
         road_length_m: world.roads.iter().map(|r| r.length_m()).sum(),
     }
@@ -86,15 +128,37 @@ fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSum
 
 /// Prints the summary as a small table.
 pub fn print(summary: &WorldSummary, out: &Path) {
-    println!("world '{}': {} x {} m, {} samples, generated in {:.2} s, fingerprint {}", summary.scenario, summary.size_m[0], summary.size_m[1], summary.samples, summary.generate_secs, summary.fingerprint);
-    println!("height {:.2} .. {:.2} m, roads {:.0} m, {} moving actors", summary.height_range_m[0], summary.height_range_m[1], summary.road_length_m, summary.actors);
+    println!(
+        "world '{}': {} x {} m, {} samples, generated in {:.2} s, fingerprint {}",
+        summary.scenario,
+        summary.size_m[0],
+        summary.size_m[1],
+        summary.samples,
+        summary.generate_secs,
+        summary.fingerprint
+    );
+    println!(
+        "height {:.2} .. {:.2} m, roads {:.0} m, {} moving actors",
+        summary.height_range_m[0], summary.height_range_m[1], summary.road_length_m, summary.actors
+    );
     println!("{:<10} {:>9} {:>9}", "class", "ground %", "top %");
     for class in Class::ALL {
-        let g = summary.ground_coverage.iter().find(|(n, _)| n == class.name()).map_or(0.0, |v| v.1);
-        let t = summary.top_surface_coverage.iter().find(|(n, _)| n == class.name()).map_or(0.0, |v| v.1);
+        let g = summary
+            .ground_coverage
+            .iter()
+            .find(|(n, _)| n == class.name())
+            .map_or(0.0, |v| v.1);
+        let t = summary
+            .top_surface_coverage
+            .iter()
+            .find(|(n, _)| n == class.name())
+            .map_or(0.0, |v| v.1);
         println!("{:<10} {:>9.2} {:>9.2}", class.name(), 100.0 * g, 100.0 * t);
     }
     let objects: Vec<String> = summary.objects.iter().map(|(k, n)| format!("{n} {k}")).collect();
     println!("objects: {}", objects.join(", "));
-    println!("wrote {}/{{class_map,ground_map,height_map}}.png and world.json", out.display());
+    println!(
+        "wrote {}/{{class_map,ground_map,height_map}}.png and world.json",
+        out.display()
+    );
 }

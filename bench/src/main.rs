@@ -190,19 +190,34 @@ pub struct RunOptions {
     pub eval_stride: usize,
 }
 
-fn segmenter(recordings: &std::path::Path, out: &std::path::Path, kind: &str, noise: f32, seg_steps: usize) -> Result<cmd_pseudo::ImageSegmenter> {
+fn segmenter(
+    recordings: &std::path::Path,
+    out: &std::path::Path,
+    kind: &str,
+    noise: f32,
+    seg_steps: usize,
+) -> Result<cmd_pseudo::ImageSegmenter> {
     anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
     Ok(match kind {
         "exact" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::Exact),
         "oracle" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed: 1 }),
         "network" => {
-            let cfg = ufo::seg2d::SegTrainConfig { steps: seg_steps, ..ufo::seg2d::SegTrainConfig::lean() };
+            let cfg = ufo::nn::seg2d::SegTrainConfig {
+                steps: seg_steps,
+                ..ufo::nn::seg2d::SegTrainConfig::lean()
+            };
             let (seg, report) = cmd_pseudo::train_network(recordings, out, cfg)?;
             let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}%", 100.0 * v));
             println!(
                 "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {} (accuracy {}), colour classifier mIoU {} (accuracy {})",
-                report.training_images, report.training_secs, report.first_loss, report.last_loss,
-                pct(report.held_out_mean_iou), pct(report.held_out_accuracy), pct(report.colour_classifier_mean_iou), pct(report.colour_classifier_accuracy)
+                report.training_images,
+                report.training_secs,
+                report.first_loss,
+                report.last_loss,
+                pct(report.held_out_mean_iou),
+                pct(report.held_out_accuracy),
+                pct(report.colour_classifier_mean_iou),
+                pct(report.colour_classifier_accuracy)
             );
             seg
         }
@@ -210,8 +225,10 @@ fn segmenter(recordings: &std::path::Path, out: &std::path::Path, kind: &str, no
     })
 }
 
-fn variant(name: &str) -> Result<ufo::network::Variant> {
-    ufo::network::Variant::parse(name).with_context(|| format!("--variant {name}: expected one of ufo, lidar_only, early_fusion, no_attention, no_multiscale"))
+fn variant(name: &str) -> Result<ufo::nn::fusion::Variant> {
+    ufo::nn::fusion::Variant::parse(name).with_context(|| {
+        format!("--variant {name}: expected one of ufo, lidar_only, early_fusion, no_attention, no_multiscale")
+    })
 }
 
 fn load(path: &Option<PathBuf>) -> Result<Scenario> {
@@ -258,24 +275,56 @@ fn run(cli: Cli) -> Result<()> {
             let summary = cmd_simulate::run(&scenario, &out, rellis)?;
             cmd_simulate::print(&summary, &out);
         }
-        Command::PseudoLabel { recordings, out, segmenter: kind, noise, seg_steps } => {
+        Command::PseudoLabel {
+            recordings,
+            out,
+            segmenter: kind,
+            noise,
+            seg_steps,
+        } => {
             let seg = segmenter(&recordings, &out, &kind, noise, seg_steps)?;
             let results = cmd_pseudo::run(&recordings, &out, &seg, None)?;
             cmd_pseudo::print(&results, &out);
         }
-        Command::Train { recordings, labels, out, variant: name, plain_loss, epochs, stride } => {
+        Command::Train {
+            recordings,
+            labels,
+            out,
+            variant: name,
+            plain_loss,
+            epochs,
+            stride,
+        } => {
             let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
             let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, "train", stride)?;
-            let opt = cmd_train::TrainOptions { variant: variant(&name)?, uncertainty_weighted: !plain_loss, epochs };
+            let opt = cmd_train::TrainOptions {
+                variant: variant(&name)?,
+                uncertainty_weighted: !plain_loss,
+                epochs,
+            };
             let s = cmd_train::train_on(&frames, &grid, &seg, &out, &opt)?;
             println!(
                 "trained {} on {} frames: {} steps in {:.0} s, loss {:.3} -> {:.3}; model in {}",
-                name, s.frames, s.report.steps, s.report.secs,
-                s.report.losses.first().copied().unwrap_or(f32::NAN), s.report.losses.last().copied().unwrap_or(f32::NAN), out.display()
+                name,
+                s.frames,
+                s.report.steps,
+                s.report.secs,
+                s.report.losses.first().copied().unwrap_or(f32::NAN),
+                s.report.losses.last().copied().unwrap_or(f32::NAN),
+                out.display()
             );
         }
-        Command::Predict { recordings, labels, model, out, split } => {
-            anyhow::ensure!(split == "eval" || split == "train", "--split {split}: expected `eval` or `train`");
+        Command::Predict {
+            recordings,
+            labels,
+            model,
+            out,
+            split,
+        } => {
+            anyhow::ensure!(
+                split == "eval" || split == "train",
+                "--split {split}: expected `eval` or `train`"
+            );
             let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
             let net = cmd_train::load_model(&model)?;
             let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, &split, 1)?;

@@ -10,7 +10,8 @@ use sim::Class;
 /// Writes an image atomically (temporary file in the same folder, then rename).
 pub fn save_atomic(img: &RgbImage, path: &Path) -> Result<()> {
     let tmp = path.with_extension("png.tmp");
-    img.save_with_format(&tmp, image::ImageFormat::Png).with_context(|| format!("writing {}", tmp.display()))?;
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
     Ok(())
 }
@@ -27,19 +28,29 @@ pub fn write_atomic(path: &Path, text: &str) -> Result<()> {
 /// (rows - 1 - y, cols - 1 - x), coloured by `colour(cell index)`.
 pub fn bev_map(grid: &sim::BevGrid, colour: impl Fn(usize) -> [u8; 3]) -> RgbImage {
     let (rows, cols) = (grid.rows() as u32, grid.cols() as u32);
-    RgbImage::from_fn(cols, rows, |x, y| Rgb(colour(((rows - 1 - y) * cols + (cols - 1 - x)) as usize)))
+    RgbImage::from_fn(cols, rows, |x, y| {
+        Rgb(colour(((rows - 1 - y) * cols + (cols - 1 - x)) as usize))
+    })
 }
 
 /// Classes per cell in the paper's palette (white where unknown).
 pub fn bev_classes(grid: &sim::BevGrid, values: &[u8]) -> RgbImage {
-    bev_map(grid, |i| Class::from_index(values[i]).map_or([255, 255, 255], |c| c.color_rgb8()))
+    bev_map(grid, |i| {
+        Class::from_index(values[i]).map_or([255, 255, 255], |c| c.color_rgb8())
+    })
 }
 
 /// Green where `labels` agrees with `truth`, red where not, white where either is unknown.
 pub fn bev_errors(grid: &sim::BevGrid, labels: &[u8], truth: &[u8]) -> RgbImage {
     bev_map(grid, |i| {
         let (l, t) = (labels[i], truth[i]);
-        if l == sim::UNKNOWN_LABEL || t == sim::UNKNOWN_LABEL { [255, 255, 255] } else if l == t { [40, 160, 40] } else { [220, 30, 30] }
+        if l == sim::UNKNOWN_LABEL || t == sim::UNKNOWN_LABEL {
+            [255, 255, 255]
+        } else if l == t {
+            [40, 160, 40]
+        } else {
+            [220, 30, 30]
+        }
     })
 }
 
@@ -60,7 +71,9 @@ pub fn side_by_side(images: &[RgbImage]) -> RgbImage {
 pub fn draw_text(img: &mut RgbImage, x: u32, y: u32, text: &str, scale: u32, color: [u8; 3]) {
     use font8x8::UnicodeFonts;
     for (k, ch) in text.chars().enumerate() {
-        let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else { continue };
+        let Some(glyph) = font8x8::BASIC_FONTS.get(ch) else {
+            continue;
+        };
         for (gy, bits) in glyph.iter().enumerate() {
             for gx in 0..8 {
                 if bits & (1 << gx) == 0 {
@@ -109,7 +122,10 @@ pub fn with_legend(img: &RgbImage, entries: &[([u8; 3], String)], title: &str) -
 
 /// Legend entries for every class, in the paper's palette.
 pub fn class_legend() -> Vec<([u8; 3], String)> {
-    Class::ALL.iter().map(|c| (c.color_rgb8(), c.name().to_string())).collect()
+    Class::ALL
+        .iter()
+        .map(|c| (c.color_rgb8(), c.name().to_string()))
+        .collect()
 }
 
 /// A sample grid (row-major, `nx` wide, y up) drawn north-up: image row 0 is the largest y.
@@ -129,7 +145,9 @@ pub fn grid_image(nx: usize, ny: usize, step: usize, pixel: impl Fn(usize) -> [u
 
 /// Hillshade of a height grid (sun from the north-west, 45 degrees up), tinted by height.
 pub fn shaded_heights(heights: &[f32], nx: usize, ny: usize, cell_m: f32, step: usize) -> (RgbImage, f32, f32) {
-    let (lo, hi) = heights.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &h| (a.min(h), b.max(h)));
+    let (lo, hi) = heights
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &h| (a.min(h), b.max(h)));
     let span = (hi - lo).max(1e-3);
     let sun = {
         let (az, el) = (135f32.to_radians(), 45f32.to_radians());
@@ -160,5 +178,9 @@ pub fn turbo(t: f32) -> [u8; 3] {
     let r = 0.136 + t * (4.615 + t * (-42.66 + t * (132.13 + t * (-152.95 + t * 59.29))));
     let g = 0.091 + t * (2.194 + t * (4.843 + t * (-14.19 + t * (4.28 + t * 2.83))));
     let b = 0.107 + t * (12.64 + t * (-60.58 + t * (110.36 + t * (-89.90 + t * 27.35))));
-    [(r.clamp(0.0, 1.0) * 255.0) as u8, (g.clamp(0.0, 1.0) * 255.0) as u8, (b.clamp(0.0, 1.0) * 255.0) as u8]
+    [
+        (r.clamp(0.0, 1.0) * 255.0) as u8,
+        (g.clamp(0.0, 1.0) * 255.0) as u8,
+        (b.clamp(0.0, 1.0) * 255.0) as u8,
+    ]
 }

@@ -6,8 +6,8 @@ use parry3d::query::Ray;
 use rayon::prelude::*;
 
 use crate::class::{Class, UNKNOWN_LABEL};
-use crate::scenario::PipelinePreset;
-use crate::world::World;
+use crate::scenario::spec::PipelinePreset;
+use crate::world::generate::World;
 
 /// A BEV grid in the LiDAR frame. Cell (row, col) covers
 /// x in [x_min + row * cell, x_min + (row + 1) * cell) and y likewise with col: rows run
@@ -24,7 +24,13 @@ pub struct BevGrid {
 impl BevGrid {
     /// The paper's crop, x in (0, 51.2) and y in (-25.6, 25.6) m, at the given cell size.
     pub fn paper_crop(cell_size_m: f32) -> BevGrid {
-        BevGrid { x_min_m: 0.0, x_max_m: 51.2, y_min_m: -25.6, y_max_m: 25.6, cell_size_m }
+        BevGrid {
+            x_min_m: 0.0,
+            x_max_m: 51.2,
+            y_min_m: -25.6,
+            y_max_m: 25.6,
+            cell_size_m,
+        }
     }
 
     /// The grid of a pipeline preset: paper 0.1 m (512 x 512), lean 0.2 m (256 x 256),
@@ -59,14 +65,18 @@ impl BevGrid {
 
     /// Centre of a cell in the LiDAR frame, metres.
     pub fn cell_centre(&self, row: usize, col: usize) -> (f32, f32) {
-        (self.x_min_m + (row as f32 + 0.5) * self.cell_size_m, self.y_min_m + (col as f32 + 0.5) * self.cell_size_m)
+        (
+            self.x_min_m + (row as f32 + 0.5) * self.cell_size_m,
+            self.y_min_m + (col as f32 + 0.5) * self.cell_size_m,
+        )
     }
 
     /// The cell holding a LiDAR-frame point, or `None` outside the crop.
     pub fn cell_of(&self, x: f32, y: f32) -> Option<(usize, usize)> {
         let r = ((x - self.x_min_m) / self.cell_size_m).floor();
         let c = ((y - self.y_min_m) / self.cell_size_m).floor();
-        (r >= 0.0 && c >= 0.0 && (r as usize) < self.rows() && (c as usize) < self.cols()).then_some((r as usize, c as usize))
+        (r >= 0.0 && c >= 0.0 && (r as usize) < self.rows() && (c as usize) < self.cols())
+            .then_some((r as usize, c as usize))
     }
 }
 
@@ -97,7 +107,9 @@ pub fn rasterize_truth(world: &World, world_from_lidar: &Pose, t_secs: f64, grid
                     p += axis * ((ground - p.z) / axis.z);
                 }
             }
-            let Some((ix, iy)) = world.grid.nearest(p.x, p.y) else { continue };
+            let Some((ix, iy)) = world.grid.nearest(p.x, p.y) else {
+                continue;
+            };
             let i = world.grid.index(ix, iy);
             let mut class = world.class_map[i];
             let top = world.top_m[i];
@@ -107,9 +119,10 @@ pub fn rasterize_truth(world: &World, world_from_lidar: &Pose, t_secs: f64, grid
                 }
                 let ray = Ray::new(Vector::new(p.x, p.y, aabb.maxs.z + 1.0), Vector::NEG_Z);
                 if let Some(t) = world.actors[*k].object.shape.cast_ray(pose, &ray, f32::MAX, true)
-                    && aabb.maxs.z + 1.0 - t > top {
-                        class = Class::Dynamic;
-                    }
+                    && aabb.maxs.z + 1.0 - t > top
+                {
+                    class = Class::Dynamic;
+                }
             }
             *label = class.index();
         }

@@ -7,10 +7,10 @@ use rand_distr::{Distribution, Normal};
 use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::prelude::*;
 
-use crate::rng::{stream, Stream};
-use crate::road::{dist, Road};
-use crate::scenario::DriveSpec;
-use crate::world::World;
+use crate::rng::{Stream, stream};
+use crate::scenario::spec::DriveSpec;
+use crate::world::generate::World;
+use crate::world::road::{Road, dist};
 
 /// Half extents of the chassis box, metres (a 4.2 m x 1.9 m x 1.0 m utility vehicle).
 const CHASSIS_HALF: [f32; 3] = [2.1, 0.95, 0.5];
@@ -84,35 +84,75 @@ impl Drive {
 /// Drives the first road loop along `route` and records poses at the scenario's frame rate.
 /// `base_from_lidar` is the LiDAR mount; `sequence` seeds the SLAM drift.
 pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pose, sequence: u64) -> Drive {
-    let road = world.roads.iter().find(|r| r.closed).expect("the scenario check guarantees a road loop");
+    let road = world
+        .roads
+        .iter()
+        .find(|r| r.closed)
+        .expect("the scenario check guarantees a road loop");
     let path = route_path(road, route);
     let dt = 1.0 / spec.physics_rate_hz;
     let mut pw = PhysicsWorld::new();
     pw.gravity = Vector::new(0.0, 0.0, -9.81);
     pw.integration_parameters.dt = dt;
-    pw.colliders.insert(ColliderBuilder::new(SharedShape::new(world.terrain.clone())).position(world.world_from_terrain).friction(0.9));
+    pw.colliders.insert(
+        ColliderBuilder::new(SharedShape::new(world.terrain.clone()))
+            .position(world.world_from_terrain)
+            .friction(0.9),
+    );
 
     // The chassis at the path's start, heading along it, a little above the road.
     let (p0, p1) = (path[0], path[4.min(path.len() - 1)]);
     let yaw = (p1[1] - p0[1]).atan2(p1[0] - p0[0]);
     let z0 = world.height_at_clamped(p0[0], p0[1]) + WHEEL_RADIUS_M + SUSPENSION_REST_M + 0.2;
     let start = Pose::from_parts(Vector::new(p0[0], p0[1], z0), Rot3::from_rotation_z(yaw));
-    let body = pw.bodies.insert(RigidBodyBuilder::dynamic().pose(start).can_sleep(false).angular_damping(0.5).build());
+    let body = pw.bodies.insert(
+        RigidBodyBuilder::dynamic()
+            .pose(start)
+            .can_sleep(false)
+            .angular_damping(0.5)
+            .build(),
+    );
     let volume = 8.0 * CHASSIS_HALF[0] * CHASSIS_HALF[1] * CHASSIS_HALF[2];
-    pw.colliders.insert_with_parent(ColliderBuilder::cuboid(CHASSIS_HALF[0], CHASSIS_HALF[1], CHASSIS_HALF[2]).density(CHASSIS_MASS_KG / volume), body, &mut pw.bodies);
+    pw.colliders.insert_with_parent(
+        ColliderBuilder::cuboid(CHASSIS_HALF[0], CHASSIS_HALF[1], CHASSIS_HALF[2]).density(CHASSIS_MASS_KG / volume),
+        body,
+        &mut pw.bodies,
+    );
     let mut vehicle = DynamicRayCastVehicleController::new(body);
     vehicle.index_up_axis = 2;
     vehicle.index_forward_axis = 0;
-    let tuning = WheelTuning { suspension_stiffness: 22.0, suspension_compression: 2.5, suspension_damping: 3.5, max_suspension_travel: 0.5, friction_slip: 2.5, max_suspension_force: 40_000.0, side_friction_stiffness: 1.0 };
+    let tuning = WheelTuning {
+        suspension_stiffness: 22.0,
+        suspension_compression: 2.5,
+        suspension_damping: 3.5,
+        max_suspension_travel: 0.5,
+        friction_slip: 2.5,
+        max_suspension_force: 40_000.0,
+        side_friction_stiffness: 1.0,
+    };
     for (x, y) in [(0.5, 0.5), (0.5, -0.5), (-0.5, 0.5), (-0.5, -0.5)] {
-        vehicle.add_wheel(Vector::new(x * WHEEL_BASE_M, y * TRACK_M, -CHASSIS_HALF[2] + 0.1), Vector::NEG_Z, Vector::NEG_Y, SUSPENSION_REST_M, WHEEL_RADIUS_M, &tuning);
+        vehicle.add_wheel(
+            Vector::new(x * WHEEL_BASE_M, y * TRACK_M, -CHASSIS_HALF[2] + 0.1),
+            Vector::NEG_Z,
+            Vector::NEG_Y,
+            SUSPENSION_REST_M,
+            WHEEL_RADIUS_M,
+            &tuning,
+        );
     }
 
     let frame_dt = 1.0 / spec.frame_rate_hz as f64;
     let settle_s = 1.0;
     let total_s = settle_s + spec.frames as f64 * frame_dt;
     let steps = (total_s / dt as f64).ceil() as usize + 1;
-    let mut out = Drive { steps: Vec::with_capacity(steps), frames: Vec::new(), min_wheels_in_contact: 4, max_path_error_m: 0.0, min_clearance_m: f32::INFINITY, path: path.clone() };
+    let mut out = Drive {
+        steps: Vec::with_capacity(steps),
+        frames: Vec::new(),
+        min_wheels_in_contact: 4,
+        max_path_error_m: 0.0,
+        min_clearance_m: f32::INFINITY,
+        path: path.clone(),
+    };
     let mut nearest = 0usize;
     let mut speed_integral = 0.0f32;
     for step in 0..steps {
@@ -126,7 +166,9 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
         let target = point_ahead(&path, nearest, lookahead);
         let local = pose.inverse() * Vector::new(target[0], target[1], pose.translation.z);
         let alpha = local.y.atan2(local.x);
-        let steer = (2.0 * WHEEL_BASE_M * alpha.sin() / lookahead).atan().clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
+        let steer = (2.0 * WHEEL_BASE_M * alpha.sin() / lookahead)
+            .atan()
+            .clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
         let speed = pw.bodies[body].linvel().dot(pose.rotation * Vector::X);
         let driving = t >= settle_s * 0.5;
         // A PI speed controller (the integral carries the vehicle up slopes).
@@ -134,18 +176,31 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
         if driving {
             speed_integral = (speed_integral + error * dt).clamp(-5.0, 5.0);
         }
-        let engine = if driving { (1500.0 * error + 800.0 * speed_integral).clamp(-MAX_ENGINE_N, MAX_ENGINE_N) } else { 0.0 };
+        let engine = if driving {
+            (1500.0 * error + 800.0 * speed_integral).clamp(-MAX_ENGINE_N, MAX_ENGINE_N)
+        } else {
+            0.0
+        };
         for (k, wheel) in vehicle.wheels_mut().iter_mut().enumerate() {
             wheel.steering = if k < 2 { steer } else { 0.0 };
             wheel.engine_force = engine;
             wheel.brake = if driving { 0.0 } else { 50.0 };
         }
         let filter = QueryFilter::exclude_dynamic().exclude_rigid_body(body);
-        let queries = pw.broad_phase.as_query_pipeline_mut(pw.narrow_phase.query_dispatcher(), &mut pw.bodies, &mut pw.colliders, filter);
+        let queries = pw.broad_phase.as_query_pipeline_mut(
+            pw.narrow_phase.query_dispatcher(),
+            &mut pw.bodies,
+            &mut pw.colliders,
+            filter,
+        );
         vehicle.update_vehicle(dt, queries);
         pw.step();
         if t >= settle_s {
-            let contact = vehicle.wheels().iter().filter(|w| w.raycast_info().is_in_contact).count();
+            let contact = vehicle
+                .wheels()
+                .iter()
+                .filter(|w| w.raycast_info().is_in_contact)
+                .count();
             out.min_wheels_in_contact = out.min_wheels_in_contact.min(contact);
             out.max_path_error_m = out.max_path_error_m.max(dist(p, path[nearest]));
             let ground = world.height_at_clamped(p[0], p[1]);
@@ -174,8 +229,16 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
             }
         }
         last = Some(world_from_lidar.translation);
-        let drift = Pose::from_parts(Vector::new(drift_xy[0], drift_xy[1], 0.0), Rot3::from_rotation_z(drift_yaw));
-        out.frames.push(FramePose { stamp_s, world_from_base, world_from_lidar, slam_world_from_lidar: drift * world_from_lidar });
+        let drift = Pose::from_parts(
+            Vector::new(drift_xy[0], drift_xy[1], 0.0),
+            Rot3::from_rotation_z(drift_yaw),
+        );
+        out.frames.push(FramePose {
+            stamp_s,
+            world_from_base,
+            world_from_lidar,
+            slam_world_from_lidar: drift * world_from_lidar,
+        });
     }
     out
 }
@@ -186,7 +249,11 @@ fn route_path(road: &Road, route: Route) -> Vec<[f32; 2]> {
     let start = ((route.start_fraction.rem_euclid(1.0) * n as f32) as usize).min(n - 1);
     (0..2 * n)
         .map(|k| {
-            let i = if route.reversed { (start + 2 * n - k) % n } else { (start + k) % n };
+            let i = if route.reversed {
+                (start + 2 * n - k) % n
+            } else {
+                (start + k) % n
+            };
             road.centreline[i]
         })
         .collect()
@@ -195,7 +262,9 @@ fn route_path(road: &Road, route: Route) -> Vec<[f32; 2]> {
 fn advance_nearest(path: &[[f32; 2]], from: usize, p: [f32; 2]) -> usize {
     // Search a window ahead (the vehicle only moves forward along the path).
     let end = (from + 60).min(path.len() - 1);
-    (from..=end).min_by(|&a, &b| dist(path[a], p).total_cmp(&dist(path[b], p))).unwrap_or(from)
+    (from..=end)
+        .min_by(|&a, &b| dist(path[a], p).total_cmp(&dist(path[b], p)))
+        .unwrap_or(from)
 }
 
 fn point_ahead(path: &[[f32; 2]], from: usize, distance_m: f32) -> [f32; 2] {
@@ -204,7 +273,10 @@ fn point_ahead(path: &[[f32; 2]], from: usize, distance_m: f32) -> [f32; 2] {
         let d = dist(path[k], path[k + 1]);
         if d >= left {
             let u = left / d.max(1e-6);
-            return [path[k][0] + u * (path[k + 1][0] - path[k][0]), path[k][1] + u * (path[k + 1][1] - path[k][1])];
+            return [
+                path[k][0] + u * (path[k + 1][0] - path[k][0]),
+                path[k][1] + u * (path[k + 1][1] - path[k][1]),
+            ];
         }
         left -= d;
     }
@@ -214,7 +286,17 @@ fn point_ahead(path: &[[f32; 2]], from: usize, distance_m: f32) -> [f32; 2] {
 /// The routes of a scenario's sequences: training ones forward from evenly spaced starts,
 /// evaluation ones reversed, from starts between them, so no two trajectories coincide.
 pub fn routes(train: u32, eval: u32) -> (Vec<Route>, Vec<Route>) {
-    let t = (0..train).map(|k| Route { start_fraction: k as f32 / train as f32, reversed: false }).collect();
-    let e = (0..eval).map(|k| Route { start_fraction: (k as f32 + 0.5) / eval as f32, reversed: true }).collect();
+    let t = (0..train)
+        .map(|k| Route {
+            start_fraction: k as f32 / train as f32,
+            reversed: false,
+        })
+        .collect();
+    let e = (0..eval)
+        .map(|k| Route {
+            start_fraction: (k as f32 + 0.5) / eval as f32,
+            reversed: true,
+        })
+        .collect();
     (t, e)
 }

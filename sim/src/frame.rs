@@ -4,9 +4,9 @@
 use parry3d::math::Pose;
 
 use crate::bev::BevGrid;
-use crate::camera_model::CameraModel;
-use crate::camera_render::CameraFrame;
-use crate::lidar::Scan;
+use crate::sensor::camera::model::CameraModel;
+use crate::sensor::camera::render::CameraFrame;
+use crate::sensor::lidar::model::Scan;
 
 /// The exact BEV truth of one frame, on a grid in the LiDAR frame.
 #[derive(Clone, Debug, PartialEq)]

@@ -23,7 +23,12 @@ impl GridSpec {
             -((nx - 1) as f32) * cell_size_m * 0.5,
             -((ny - 1) as f32) * cell_size_m * 0.5,
         ];
-        GridSpec { nx, ny, cell_size_m, origin_m }
+        GridSpec {
+            nx,
+            ny,
+            cell_size_m,
+            origin_m,
+        }
     }
 
     /// Number of samples.
@@ -59,7 +64,10 @@ impl GridSpec {
     /// Continuous grid coordinates of a world point (sample units).
     #[inline]
     pub fn to_grid(&self, x: f32, y: f32) -> (f32, f32) {
-        ((x - self.origin_m[0]) / self.cell_size_m, (y - self.origin_m[1]) / self.cell_size_m)
+        (
+            (x - self.origin_m[0]) / self.cell_size_m,
+            (y - self.origin_m[1]) / self.cell_size_m,
+        )
     }
 
     /// The sample nearest to a world point, or `None` outside the grid (the cell of a sample
@@ -75,7 +83,11 @@ impl GridSpec {
     }
 
     /// Sample index range along x and y covering a world rectangle, clamped to the grid.
-    pub fn sample_range(&self, min: [f32; 2], max: [f32; 2]) -> Option<(std::ops::Range<usize>, std::ops::Range<usize>)> {
+    pub fn sample_range(
+        &self,
+        min: [f32; 2],
+        max: [f32; 2],
+    ) -> Option<(std::ops::Range<usize>, std::ops::Range<usize>)> {
         let (gx0, gy0) = self.to_grid(min[0], min[1]);
         let (gx1, gy1) = self.to_grid(max[0], max[1]);
         let x0 = gx0.ceil().max(0.0) as usize;

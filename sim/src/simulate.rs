@@ -1,15 +1,15 @@
 //! Simulating a sequence: drive, then at every frame a LiDAR scan (each column from the pose
 //! at its own time), a camera image at the frame's time and the exact BEV truth.
 
-use crate::bev::{rasterize_truth, BevGrid};
-use crate::camera_model::CameraModel;
-use crate::camera_render::{CameraError, CameraRenderer};
-use crate::drive::{drive, Drive, Route};
+use crate::bev::{BevGrid, rasterize_truth};
+use crate::drive::{Drive, Route, drive};
 use crate::frame::{BevTruth, Frame};
-use crate::lidar::LidarModel;
-use crate::lidar_scan::cast_scan;
-use crate::scenario::ScenarioSpec;
-use crate::world::World;
+use crate::scenario::spec::ScenarioSpec;
+use crate::sensor::camera::model::CameraModel;
+use crate::sensor::camera::render::{CameraError, CameraRenderer};
+use crate::sensor::lidar::model::LidarModel;
+use crate::sensor::lidar::scan::cast_scan;
+use crate::world::generate::World;
 
 /// Everything needed to simulate a scenario's sequences.
 pub struct Simulator<'w> {
@@ -28,8 +28,21 @@ impl<'w> Simulator<'w> {
     pub fn new(world: &'w World, spec: &ScenarioSpec) -> Result<Simulator<'w>, CameraError> {
         let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
         let camera = CameraModel::from_spec(&spec.sensors.camera);
-        let renderer = CameraRenderer::new(world, &camera, spec.sensors.camera.sun_elevation_deg, spec.sensors.camera.sun_azimuth_deg)?;
-        Ok(Simulator { world, lidar, camera, grid: BevGrid::for_preset(spec.pipeline.preset), renderer, spec: spec.clone(), last_times_ms: [0.0; 3] })
+        let renderer = CameraRenderer::new(
+            world,
+            &camera,
+            spec.sensors.camera.sun_elevation_deg,
+            spec.sensors.camera.sun_azimuth_deg,
+        )?;
+        Ok(Simulator {
+            world,
+            lidar,
+            camera,
+            grid: BevGrid::for_preset(spec.pipeline.preset),
+            renderer,
+            spec: spec.clone(),
+            last_times_ms: [0.0; 3],
+        })
     }
 
     /// The adapter the camera renders on.
@@ -39,7 +52,13 @@ impl<'w> Simulator<'w> {
 
     /// Drives one sequence (physics only).
     pub fn drive(&self, route: Route, sequence: u64) -> Drive {
-        drive(self.world, &self.spec.drive, route, self.lidar.base_from_lidar, sequence)
+        drive(
+            self.world,
+            &self.spec.drive,
+            route,
+            self.lidar.base_from_lidar,
+            sequence,
+        )
     }
 
     /// Senses frame `index` of a drive.
@@ -51,7 +70,9 @@ impl<'w> Simulator<'w> {
         let t0 = std::time::Instant::now();
         let scan = cast_scan(self.world, &self.lidar, &pose_at, poses.stamp_s, seed);
         let t1 = std::time::Instant::now();
-        let image = self.renderer.render(self.world, &poses.world_from_lidar, poses.stamp_s)?;
+        let image = self
+            .renderer
+            .render(self.world, &poses.world_from_lidar, poses.stamp_s)?;
         let t2 = std::time::Instant::now();
         let labels = rasterize_truth(self.world, &poses.world_from_lidar, poses.stamp_s, &self.grid);
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
@@ -64,7 +85,10 @@ impl<'w> Simulator<'w> {
             scan,
             image,
             camera: self.camera.clone(),
-            bev_truth: Some(BevTruth { grid: self.grid, labels }),
+            bev_truth: Some(BevTruth {
+                grid: self.grid,
+                labels,
+            }),
         })
     }
 }

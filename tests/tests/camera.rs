@@ -1,7 +1,7 @@
 //! End-to-end tests of the camera: calibration against the LiDAR, determinism, labels.
 
 use parry3d::math::Pose;
-use sim::lidar_scan::cast_scan;
+use sim::sensor::lidar::scan::cast_scan;
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scenario, World};
 
 fn road_pose(world: &World, k: usize, height_m: f32) -> Pose {
@@ -23,7 +23,9 @@ fn lidar_points_project_onto_pixels_of_their_class() {
         let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, 1);
         let frame = renderer.render(&world, &pose, 0.0).expect("render");
         for p in scan.returns() {
-            let Some((u, v, depth)) = camera.project(p.position()) else { continue };
+            let Some((u, v, depth)) = camera.project(p.position()) else {
+                continue;
+            };
             let i = (v as u32 * frame.width + u as u32) as usize;
             let d_img = frame.depth_m[i];
             // Visible: the depth image agrees with the point's depth within 3% + 5 cm.
@@ -38,9 +40,16 @@ fn lidar_points_project_onto_pixels_of_their_class() {
         }
     }
     let rate = agree as f64 / checked as f64;
-    eprintln!("calibration: {agree} of {checked} visible points agree ({:.2}%), {occluded} occluded", 100.0 * rate);
+    eprintln!(
+        "calibration: {agree} of {checked} visible points agree ({:.2}%), {occluded} occluded",
+        100.0 * rate
+    );
     assert!(checked > 5_000, "{checked} visible points");
-    assert!(rate >= 0.99, "only {:.2}% of {checked} visible points land on a pixel of their class", 100.0 * rate);
+    assert!(
+        rate >= 0.99,
+        "only {:.2}% of {checked} visible points land on a pixel of their class",
+        100.0 * rate
+    );
 }
 
 #[test]

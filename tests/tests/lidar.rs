@@ -10,15 +10,23 @@ fn random_rays(world: &World, n: usize, seed: u64) -> Vec<Ray> {
     let (lo, hi) = world.grid.bounds();
     let mut state = seed;
     let mut next = move || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 40) as f32 / (1u64 << 24) as f32
     };
     (0..n)
         .map(|_| {
-            let (x, y) = (lo[0] + 5.0 + (hi[0] - lo[0] - 10.0) * next(), lo[1] + 5.0 + (hi[1] - lo[1] - 10.0) * next());
+            let (x, y) = (
+                lo[0] + 5.0 + (hi[0] - lo[0] - 10.0) * next(),
+                lo[1] + 5.0 + (hi[1] - lo[1] - 10.0) * next(),
+            );
             let z = world.height_at(x, y).expect("inside") + 0.5 + 2.5 * next();
             let (az, el) = (std::f32::consts::TAU * next(), (-35.0 + 45.0 * next()).to_radians());
-            Ray::new(Vector::new(x, y, z), Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()))
+            Ray::new(
+                Vector::new(x, y, z),
+                Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            )
         })
         .collect()
 }
@@ -43,15 +51,21 @@ fn fast_terrain_caster_hits_what_parry_hits() {
             }
         }
         assert!(both > 5_000, "{}: only {both} hits", scenario.name);
-        assert!(mismatch.is_empty(), "{}: {} of 20000 rays differ, first: {:?}", scenario.name, mismatch.len(), &mismatch[..mismatch.len().min(3)]);
+        assert!(
+            mismatch.is_empty(),
+            "{}: {} of 20000 rays differ, first: {:?}",
+            scenario.name,
+            mismatch.len(),
+            &mismatch[..mismatch.len().min(3)]
+        );
     }
 }
 
 mod model {
     use super::*;
     use parry3d::shape::SharedShape;
-    use sim::lidar_scan::cast_scan;
-    use sim::scenario::{LidarPreset, LidarSpec};
+    use sim::scenario::spec::{LidarPreset, LidarSpec};
+    use sim::sensor::lidar::scan::cast_scan;
     use sim::{Class, LidarModel, Object, ObjectKind};
 
     fn flat_world() -> World {
@@ -66,14 +80,36 @@ mod model {
     fn presets_follow_the_datasheets() {
         let m = os1();
         assert_eq!((m.beams, m.columns, m.rays()), (64, 2048, 131_072));
-        assert!((m.elevations_rad[0].to_degrees() - 17.0).abs() < 1e-4, "ring 0 is the top beam");
+        assert!(
+            (m.elevations_rad[0].to_degrees() - 17.0).abs() < 1e-4,
+            "ring 0 is the top beam"
+        );
         assert!((m.elevations_rad[63].to_degrees() + 16.4).abs() < 1e-4);
-        for (preset, beams) in [(LidarPreset::Beams16, 16), (LidarPreset::Beams32, 32), (LidarPreset::Beams128, 128)] {
-            let m = LidarModel::from_spec(&LidarSpec { preset, ..LidarSpec::default() }, 10.0);
+        for (preset, beams) in [
+            (LidarPreset::Beams16, 16),
+            (LidarPreset::Beams32, 32),
+            (LidarPreset::Beams128, 128),
+        ] {
+            let m = LidarModel::from_spec(
+                &LidarSpec {
+                    preset,
+                    ..LidarSpec::default()
+                },
+                10.0,
+            );
             assert_eq!(m.beams, beams);
         }
         // Overrides win over the preset.
-        let m = LidarModel::from_spec(&LidarSpec { beams: Some(8), columns: Some(360), elevation_max_deg: Some(2.0), elevation_min_deg: Some(-12.0), ..LidarSpec::default() }, 20.0);
+        let m = LidarModel::from_spec(
+            &LidarSpec {
+                beams: Some(8),
+                columns: Some(360),
+                elevation_max_deg: Some(2.0),
+                elevation_min_deg: Some(-12.0),
+                ..LidarSpec::default()
+            },
+            20.0,
+        );
         assert_eq!((m.beams, m.columns), (8, 360));
         assert!((m.elevations_rad[7].to_degrees() + 12.0).abs() < 1e-4);
         assert!((m.column_time_s(180) - 0.025).abs() < 1e-6, "half a turn at 20 Hz");
@@ -107,12 +143,20 @@ mod model {
     fn a_wall_at_a_known_distance_carries_its_label() {
         let mut world = flat_world();
         // A 0.2 m thick wall whose near face is at x = 10, 4 m tall.
-        world.insert_objects(vec![Object { instance_id: 9, kind: ObjectKind::Building, world_from_object: Pose::from_translation(Vector::new(10.1, 0.0, 2.0)), shape: SharedShape::cuboid(0.1, 5.0, 2.0), footprint_radius_m: 5.0 }]);
+        world.insert_objects(vec![Object {
+            instance_id: 9,
+            kind: ObjectKind::Building,
+            world_from_object: Pose::from_translation(Vector::new(10.1, 0.0, 2.0)),
+            shape: SharedShape::cuboid(0.1, 5.0, 2.0),
+            footprint_radius_m: 5.0,
+        }]);
         let model = os1().noiseless();
         let pose = Pose::from_translation(Vector::new(0.013, 0.027, 1.0));
         let scan = cast_scan(&world, &model, &|_| pose, 0.0, 5);
         // The ring nearest the horizon, straight ahead: range = (10 - 0.013) / cos(elevation).
-        let ring = (0..model.beams).min_by(|&a, &b| model.elevations_rad[a].abs().total_cmp(&model.elevations_rad[b].abs())).expect("rings");
+        let ring = (0..model.beams)
+            .min_by(|&a, &b| model.elevations_rad[a].abs().total_cmp(&model.elevations_rad[b].abs()))
+            .expect("rings");
         let p = scan.point(ring, 1024);
         let want = (10.0 - 0.013) / model.elevations_rad[ring].cos();
         assert!((p.range_m - want).abs() < 1e-4, "{} vs {want}", p.range_m);
@@ -129,7 +173,9 @@ mod model {
         let scan = cast_scan(&world, &model, &|_| pose, 0.0, 11);
         let ring = 50;
         let want = 2.0 / (-model.elevations_rad[ring]).sin();
-        let errors: Vec<f64> = (0..model.columns).map(|c| (scan.point(ring, c).range_m - want) as f64).collect();
+        let errors: Vec<f64> = (0..model.columns)
+            .map(|c| (scan.point(ring, c).range_m - want) as f64)
+            .collect();
         let mean = errors.iter().sum::<f64>() / errors.len() as f64;
         let std = (errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / errors.len() as f64).sqrt();
         assert!(mean.abs() < 0.005, "mean error {mean}");
@@ -147,7 +193,11 @@ mod model {
         for k in 0..6 {
             let road = &world.roads[0];
             let a = road.centreline[k * 150];
-            let pose = Pose::from_translation(Vector::new(a[0] + 0.003, a[1] + 0.002, world.height_at_clamped(a[0], a[1]) + 1.9));
+            let pose = Pose::from_translation(Vector::new(
+                a[0] + 0.003,
+                a[1] + 0.002,
+                world.height_at_clamped(a[0], a[1]) + 1.9,
+            ));
             let exact = cast_scan(&world, &noiseless, &|_| pose, 0.0, 3);
             let real = cast_scan(&world, &model, &|_| pose, 0.0, 3);
             for (e, r) in exact.points.iter().zip(&real.points) {
@@ -157,8 +207,12 @@ mod model {
                 }
             }
         }
-        let rate = |c: Class| by_class_returns[c.index() as usize] as f64 / by_class_rays[c.index() as usize].max(1) as f64;
-        assert!(by_class_rays[Class::Puddle.index() as usize] > 100, "puddles seen: {by_class_rays:?}");
+        let rate =
+            |c: Class| by_class_returns[c.index() as usize] as f64 / by_class_rays[c.index() as usize].max(1) as f64;
+        assert!(
+            by_class_rays[Class::Puddle.index() as usize] > 100,
+            "puddles seen: {by_class_rays:?}"
+        );
         assert!(rate(Class::Puddle) < 0.7, "puddle return rate {}", rate(Class::Puddle));
         assert!(rate(Class::Grass) > 0.8, "grass return rate {}", rate(Class::Grass));
         assert!(rate(Class::Static) > 0.9, "static return rate {}", rate(Class::Static));
@@ -169,7 +223,13 @@ mod model {
         // Driving at 10 m/s along +x past a wall at y = 5: each column is cast from its own pose,
         // so in the frame of the scan's start the last columns are displaced by v * t.
         let mut world = flat_world();
-        world.insert_objects(vec![Object { instance_id: 3, kind: ObjectKind::Building, world_from_object: Pose::from_translation(Vector::new(0.0, 5.1, 2.0)), shape: SharedShape::cuboid(50.0, 0.1, 2.0), footprint_radius_m: 50.0 }]);
+        world.insert_objects(vec![Object {
+            instance_id: 3,
+            kind: ObjectKind::Building,
+            world_from_object: Pose::from_translation(Vector::new(0.0, 5.1, 2.0)),
+            shape: SharedShape::cuboid(50.0, 0.1, 2.0),
+            footprint_radius_m: 50.0,
+        }]);
         let model = os1().noiseless();
         let start = Vector::new(0.013, 0.027, 1.0);
         let moving = move |t: f64| Pose::from_translation(start + Vector::new(10.0 * t as f32, 0.0, 0.0));
@@ -208,11 +268,20 @@ mod model {
         let mut objects = 0;
         for p in &scan.points {
             let pose = at(p.time_offset_s as f64);
-            let ray = Ray::new(pose.translation, pose.rotation * model.ray_dir(p.ring as usize, p.column as usize));
+            let ray = Ray::new(
+                pose.translation,
+                pose.rotation * model.ray_dir(p.ring as usize, p.column as usize),
+            );
             let want = world.cast_ray_with(&ray, model.max_range_m, &world.actors_at(p.time_offset_s as f64));
             match want {
                 Some(h) if h.distance_m >= model.min_range_m => {
-                    assert_eq!((p.range_m, p.class, p.instance_id), (h.distance_m, h.class.index(), h.instance_id), "ring {} column {}", p.ring, p.column);
+                    assert_eq!(
+                        (p.range_m, p.class, p.instance_id),
+                        (h.distance_m, h.class.index(), h.instance_id),
+                        "ring {} column {}",
+                        p.ring,
+                        p.column
+                    );
                     objects += (h.instance_id != 0) as usize;
                 }
                 _ => assert!(!p.is_return(), "ring {} column {}", p.ring, p.column),
@@ -225,9 +294,20 @@ mod model {
     fn same_seed_same_scan_bit_for_bit_whatever_the_threads() {
         let world = World::generate(&Scenario::embedded_ci().spec.world);
         let model = LidarModel::from_spec(&LidarSpec::default(), 10.0);
-        let pose = Pose::from_parts(Vector::new(1.234, -2.345, world.height_at_clamped(1.234, -2.345) + 1.9), Rot3::from_rotation_z(0.7));
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool").install(|| cast_scan(&world, &model, &|_| pose, 4.0, 77));
-        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("pool").install(|| cast_scan(&world, &model, &|_| pose, 4.0, 77));
+        let pose = Pose::from_parts(
+            Vector::new(1.234, -2.345, world.height_at_clamped(1.234, -2.345) + 1.9),
+            Rot3::from_rotation_z(0.7),
+        );
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("pool")
+            .install(|| cast_scan(&world, &model, &|_| pose, 4.0, 77));
+        let two = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .expect("pool")
+            .install(|| cast_scan(&world, &model, &|_| pose, 4.0, 77));
         assert_eq!(one, two);
         let other = cast_scan(&world, &model, &|_| pose, 4.0, 78);
         assert_ne!(one, other, "another seed draws other noise");

@@ -4,15 +4,15 @@
 use std::sync::Arc;
 
 use burn::prelude::*;
+use burn::tensor::Distribution;
 use burn::tensor::module::conv3d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::Distribution;
-use sim::scenario::PipelinePreset;
 use sim::UNKNOWN_LABEL;
-use ufo::network::{FusionNet, Geometry, NetConfig, Variant};
-use ufo::sparse::{sparse_conv, sparse_conv_composed, ActiveSet, Coord, Rulebook};
-use ufo::train::{cell_accuracy, load_weights, prepare, save_weights, train, TrainConfig, TrainSample};
-use ufo::voxel::{voxelise, Augment, FeatureMap, ScanInput};
+use sim::scenario::spec::PipelinePreset;
+use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Variant};
+use ufo::nn::sparse::{ActiveSet, Coord, Rulebook, sparse_conv, sparse_conv_composed};
+use ufo::train::{TrainConfig, TrainSample, cell_accuracy, load_weights, prepare, save_weights, train};
+use ufo::voxel::{Augment, FeatureMap, ScanInput, voxelise};
 
 /// A random active set in an `n^3` grid (one batch) with about `fill` of the voxels.
 fn random_set(n: i32, fill: f32, seed: u64) -> ActiveSet {
@@ -60,10 +60,19 @@ fn compare_with_dense(strided: bool) {
         (set.clone(), Rulebook::submanifold(&set), 27, 3, 1, 1)
     };
     let rules = Arc::new(rules);
-    let feats: Vec<f32> = Tensor::<1>::random([set.len() * c_in], Distribution::Normal(0.0, 1.0), &device).into_data().try_to_vec::<f32>().unwrap();
-    let w: Vec<f32> = Tensor::<1>::random([k * c_in * c_out], Distribution::Normal(0.0, 0.5), &device).into_data().try_to_vec::<f32>().unwrap();
+    let feats: Vec<f32> = Tensor::<1>::random([set.len() * c_in], Distribution::Normal(0.0, 1.0), &device)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let w: Vec<f32> = Tensor::<1>::random([k * c_in * c_out], Distribution::Normal(0.0, 0.5), &device)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
     let no = out_set.len();
-    let r: Vec<f32> = Tensor::<1>::random([no * c_out], Distribution::Normal(0.0, 1.0), &device).into_data().try_to_vec::<f32>().unwrap();
+    let r: Vec<f32> = Tensor::<1>::random([no * c_out], Distribution::Normal(0.0, 1.0), &device)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
 
     // Sparse.
     let x = Tensor::<2>::from_data(TensorData::new(feats.clone(), [set.len(), c_in]), &device).require_grad();
@@ -91,16 +100,30 @@ fn compare_with_dense(strided: bool) {
     // Dense: weight [c_out, c_in, kx, ky, kz].
     let mut wd = vec![0.0f32; c_out * c_in * kernel * kernel * kernel];
     for kk in 0..k {
-        let (dx, dy, dz) = if strided { (kk >> 2 & 1, kk >> 1 & 1, kk & 1) } else { (kk / 9, kk / 3 % 3, kk % 3) };
+        let (dx, dy, dz) = if strided {
+            (kk >> 2 & 1, kk >> 1 & 1, kk & 1)
+        } else {
+            (kk / 9, kk / 3 % 3, kk % 3)
+        };
         for ci in 0..c_in {
             for co in 0..c_out {
                 wd[(((co * c_in + ci) * kernel + dx) * kernel + dy) * kernel + dz] = w[(kk * c_in + ci) * c_out + co];
             }
         }
     }
-    let xd = Tensor::<5>::from_data(TensorData::new(dense(&set, &feats, c_in, n), [1, c_in, n, n, n]), &device).require_grad();
-    let wdt = Tensor::<5>::from_data(TensorData::new(wd, [c_out, c_in, kernel, kernel, kernel]), &device).require_grad();
-    let yd = conv3d(xd.clone(), wdt.clone(), None, ConvOptions::new([stride; 3], [pad; 3], [1; 3], 1));
+    let xd = Tensor::<5>::from_data(
+        TensorData::new(dense(&set, &feats, c_in, n), [1, c_in, n, n, n]),
+        &device,
+    )
+    .require_grad();
+    let wdt =
+        Tensor::<5>::from_data(TensorData::new(wd, [c_out, c_in, kernel, kernel, kernel]), &device).require_grad();
+    let yd = conv3d(
+        xd.clone(),
+        wdt.clone(),
+        None,
+        ConvOptions::new([stride; 3], [pad; 3], [1; 3], 1),
+    );
     let m = yd.dims()[2];
     let rd = dense(&out_set, &r, c_out, m);
     let lossd = (yd.clone() * Tensor::<5>::from_data(TensorData::new(rd, [1, c_out, m, m, m]), &device)).sum();
@@ -121,12 +144,19 @@ fn compare_with_dense(strided: bool) {
         }
     }
     for kk in 0..k {
-        let (dx, dy, dz) = if strided { (kk >> 2 & 1, kk >> 1 & 1, kk & 1) } else { (kk / 9, kk / 3 % 3, kk % 3) };
+        let (dx, dy, dz) = if strided {
+            (kk >> 2 & 1, kk >> 1 & 1, kk & 1)
+        } else {
+            (kk / 9, kk / 3 % 3, kk % 3)
+        };
         for ci in 0..c_in {
             for co in 0..c_out {
                 let a = gw[(kk * c_in + ci) * c_out + co];
                 let b = gwd[(((co * c_in + ci) * kernel + dx) * kernel + dy) * kernel + dz];
-                assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "weight gradient: sparse {a} dense {b}");
+                assert!(
+                    (a - b).abs() < 1e-4 * (1.0 + b.abs()),
+                    "weight gradient: sparse {a} dense {b}"
+                );
             }
         }
     }
@@ -179,29 +209,52 @@ fn region_class(x: f32, y: f32, frame: usize) -> u8 {
 /// that tree and grass share one (only geometry separates them); labels per occupied cell.
 fn synthetic_sample(cfg: &NetConfig, frame: usize) -> TrainSample {
     let grid = cfg.voxel.grid;
-    let mut scan = ScanInput { features: FeatureMap { width: 64, height: 64, channels: cfg.image_channels, data: Vec::new() }, ..Default::default() };
+    let mut scan = ScanInput {
+        features: FeatureMap {
+            width: 64,
+            height: 64,
+            channels: cfg.image_channels,
+            data: Vec::new(),
+        },
+        ..Default::default()
+    };
     let mut labels = vec![UNKNOWN_LABEL; grid.len()];
     let mut x = 0.15f32;
     while x < 51.2 {
         let mut y = -25.45f32;
         while y < 25.6 {
             let c = region_class(x, y, frame);
-            let heights: &[f32] = match c { 8 => &[-1.6, -0.6, 0.4], 9 => &[-1.6, -1.0], _ => &[-1.6] };
+            let heights: &[f32] = match c {
+                8 => &[-1.6, -0.6, 0.4],
+                9 => &[-1.6, -1.0],
+                _ => &[-1.6],
+            };
             for &z in heights {
                 let feature_class = if c == 8 { 4 } else { c };
                 scan.pixel.push((scan.features.data.len() / cfg.image_channels) as u32);
-                scan.features.data.extend((0..cfg.image_channels).map(|k| if k == feature_class as usize { 1.0 } else { 0.0 }));
+                scan.features
+                    .data
+                    .extend((0..cfg.image_channels).map(|k| if k == feature_class as usize { 1.0 } else { 0.0 }));
                 scan.points.push([x, y, z]);
             }
-            let (r, col) = (((x - grid.x_min_m) / grid.cell_size_m) as usize, ((y - grid.y_min_m) / grid.cell_size_m) as usize);
+            let (r, col) = (
+                ((x - grid.x_min_m) / grid.cell_size_m) as usize,
+                ((y - grid.y_min_m) / grid.cell_size_m) as usize,
+            );
             labels[r * grid.cols() + col] = c;
             y += 0.3;
         }
         x += 0.3;
     }
     scan.features.height = scan.features.data.len() / cfg.image_channels / 64 + 1;
-    scan.features.data.resize(scan.features.width * scan.features.height * cfg.image_channels, 0.0);
-    TrainSample { scan, uncertainty: vec![0.0; labels.len()], labels }
+    scan.features
+        .data
+        .resize(scan.features.width * scan.features.height * cfg.image_channels, 0.0);
+    TrainSample {
+        scan,
+        uncertainty: vec![0.0; labels.len()],
+        labels,
+    }
 }
 
 fn ci_net(variant: Variant) -> NetConfig {
@@ -223,7 +276,11 @@ fn augmentation_keeps_labels_aligned_with_points() {
             let c = region_class(p[0], p[1], 0);
             let margin = [-0.9f32, 0.9];
             let inside = p[0] > 0.9 && p[0] < 50.3 && p[1].abs() < 24.7;
-            if !inside || margin.iter().any(|&d| region_class(p[0], p[1] + d, 0) != c || region_class(p[0] + d, p[1], 0) != c) {
+            if !inside
+                || margin
+                    .iter()
+                    .any(|&d| region_class(p[0], p[1] + d, 0) != c || region_class(p[0] + d, p[1], 0) != c)
+            {
                 continue;
             }
             let q = aug.apply(*p);
@@ -237,8 +294,13 @@ fn augmentation_keeps_labels_aligned_with_points() {
     // And the voxeliser applies the same transform: every voxel lies under an augmented point.
     let aug = Augment::random(3);
     let v = voxelise(&cfg.voxel, &[(&sample.scan, aug)]);
-    let cells: std::collections::HashSet<[i32; 2]> =
-        sample.scan.points.iter().filter_map(|p| cfg.voxel.voxel_of(aug.apply(*p))).map(|v| [v[0], v[1]]).collect();
+    let cells: std::collections::HashSet<[i32; 2]> = sample
+        .scan
+        .points
+        .iter()
+        .filter_map(|p| cfg.voxel.voxel_of(aug.apply(*p)))
+        .map(|v| [v[0], v[1]])
+        .collect();
     assert!(v.coords.iter().all(|c| cells.contains(&[c[1], c[2]])));
 }
 
@@ -246,7 +308,13 @@ fn augmentation_keeps_labels_aligned_with_points() {
 fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
     let net = ci_net(Variant::Ufo);
     let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
-    let cfg = TrainConfig { augment: false, epochs: 60, learning_rate: 5e-3, checkpoint_every: 1000, ..TrainConfig::ci() };
+    let cfg = TrainConfig {
+        augment: false,
+        epochs: 60,
+        learning_rate: 5e-3,
+        checkpoint_every: 1000,
+        ..TrainConfig::ci()
+    };
     let (model, report) = train(&net, &cfg, &samples, None, None, &mut |_| {}).expect("training");
     let first = report.losses[..4].iter().sum::<f32>() / 4.0;
     let last = report.losses[report.losses.len() - 4..].iter().sum::<f32>() / 4.0;
@@ -255,7 +323,10 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
         let (v, g, labels, _) = prepare(&net, &samples, &[(i, Augment::default())]);
         accuracies.push(cell_accuracy(&model.predict(&v, &g), &labels[0]));
     }
-    eprintln!("loss {first:.3} -> {last:.3}; cell accuracy per frame {accuracies:?}; {:.1} s", report.secs);
+    eprintln!(
+        "loss {first:.3} -> {last:.3}; cell accuracy per frame {accuracies:?}; {:.1} s",
+        report.secs
+    );
     assert!(accuracies.iter().all(|&a| a >= 0.95), "overfit accuracy {accuracies:?}");
 
     // Checkpoint round trip: identical outputs.
@@ -275,7 +346,11 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
 fn training_resumes_after_a_kill() {
     let net = ci_net(Variant::LidarOnly);
     let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
-    let cfg = TrainConfig { epochs: 3, checkpoint_every: 2, ..TrainConfig::ci() };
+    let cfg = TrainConfig {
+        epochs: 3,
+        checkpoint_every: 2,
+        ..TrainConfig::ci()
+    };
     let dir = std::env::temp_dir().join(format!("ufo-resume-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     // "Killed" after 3 steps: the last checkpoint is at step 2.
@@ -285,7 +360,11 @@ fn training_resumes_after_a_kill() {
     assert_eq!(second.resumed_from, 2, "resumes from the last checkpoint");
     assert_eq!(second.steps, 6, "and finishes the run");
     assert_eq!(second.losses.len(), 6);
-    assert_eq!(&second.losses[..2], &first.losses[..2], "the checkpoint kept the losses before it");
+    assert_eq!(
+        &second.losses[..2],
+        &first.losses[..2],
+        "the checkpoint kept the losses before it"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -3,10 +3,12 @@
 use parry3d::math::{Pose, Vector};
 use sim::drive::routes;
 use sim::simulate::Simulator;
-use sim::{BevGrid, Class, Frame, Scenario, World, UNKNOWN_LABEL};
-use ufo::audit::Audit;
-use ufo::pseudo::{aggregate, aggregate_all, aggregate_naive, label_points, label_points_exact, LabelledPoints, PseudoConfig};
+use sim::{BevGrid, Class, Frame, Scenario, UNKNOWN_LABEL, World};
 use ufo::Segmenter;
+use ufo::pseudo::aggregate::{
+    LabelledPoints, PseudoConfig, aggregate, aggregate_all, aggregate_naive, label_points, label_points_exact,
+};
+use ufo::pseudo::audit::Audit;
 
 fn frames(n: u32) -> Vec<Frame> {
     let mut scenario = Scenario::embedded_ci();
@@ -14,7 +16,9 @@ fn frames(n: u32) -> Vec<Frame> {
     let world = World::generate(&scenario.spec.world);
     let mut sim = Simulator::new(&world, &scenario.spec).expect("a graphics adapter");
     let drive = sim.drive(routes(1, 1).0[0], 0);
-    (0..drive.frames.len()).map(|i| sim.frame(&drive, i, 0).expect("frame")).collect()
+    (0..drive.frames.len())
+        .map(|i| sim.frame(&drive, i, 0).expect("frame"))
+        .collect()
 }
 
 fn config() -> PseudoConfig {
@@ -26,15 +30,30 @@ fn a_hand_built_cell_gives_the_entropy_of_eq_4() {
     // Three grass votes and one dirt vote in one cell of an identity-pose frame.
     let cfg = config();
     let p = Vector::new(10.1, 0.1, -1.5);
-    let points = vec![LabelledPoints { world: vec![p; 4], class: vec![Class::Grass.index(), Class::Grass.index(), Class::Grass.index(), Class::Dirt.index()] }];
+    let points = vec![LabelledPoints {
+        world: vec![p; 4],
+        class: vec![
+            Class::Grass.index(),
+            Class::Grass.index(),
+            Class::Grass.index(),
+            Class::Dirt.index(),
+        ],
+    }];
     let out = aggregate(&cfg, &points, &[Pose::IDENTITY], 0);
     let (r, c) = cfg.grid.cell_of(p.x, p.y).expect("in crop");
     let cell = r * cfg.grid.cols() + c;
     assert_eq!(out.labels[cell], Class::Grass.index());
     let want = -(0.75f64 * (0.75f64 + 1e-6).ln() + 0.25 * (0.25f64 + 1e-6).ln()) / 10f64.ln();
-    assert!((out.uncertainty[cell] as f64 - want).abs() < 1e-6, "{} vs {want}", out.uncertainty[cell]);
+    assert!(
+        (out.uncertainty[cell] as f64 - want).abs() < 1e-6,
+        "{} vs {want}",
+        out.uncertainty[cell]
+    );
     // Unanimous votes: u = 0 (to 1e-6); no vote: unknown.
-    let points = vec![LabelledPoints { world: vec![p; 3], class: vec![Class::Road.index(); 3] }];
+    let points = vec![LabelledPoints {
+        world: vec![p; 3],
+        class: vec![Class::Road.index(); 3],
+    }];
     let out = aggregate(&cfg, &points, &[Pose::IDENTITY], 0);
     assert!(out.uncertainty[cell].abs() < 1e-6);
     assert_eq!(out.labels[0], UNKNOWN_LABEL);
@@ -58,9 +77,18 @@ fn a_moving_actor_leaves_no_trail() {
         })
         .collect();
     let poses = vec![Pose::IDENTITY; n];
-    let dynamic_cells = |cfg: &PseudoConfig| aggregate(cfg, &points, &poses, 20).labels.iter().filter(|&&l| l == Class::Dynamic.index()).count();
+    let dynamic_cells = |cfg: &PseudoConfig| {
+        aggregate(cfg, &points, &poses, 20)
+            .labels
+            .iter()
+            .filter(|&&l| l == Class::Dynamic.index())
+            .count()
+    };
     assert_eq!(dynamic_cells(&cfg), 3, "the reference scan and its neighbours only");
-    let everything = PseudoConfig { dynamic_half_window: usize::MAX, ..cfg };
+    let everything = PseudoConfig {
+        dynamic_half_window: usize::MAX,
+        ..cfg
+    };
     assert!(dynamic_cells(&everything) > 30, "without the rule the actor smears");
 }
 
@@ -74,7 +102,13 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
     let accuracy = |segmenter: Segmenter| {
         let pts: Vec<LabelledPoints> = frames
             .iter()
-            .map(|f| label_points(f, &cfg, &segmenter.segment(&f.image.label, f.image.width, f.image.height, f.index as u64)))
+            .map(|f| {
+                label_points(
+                    f,
+                    &cfg,
+                    &segmenter.segment(&f.image.label, f.image.width, f.image.height, f.index as u64),
+                )
+            })
             .collect();
         let pseudo = aggregate_all(&cfg, &pts, &poses);
         let mut audit = Audit::default();
@@ -91,12 +125,22 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
     assert!(agree >= 0.95, "pseudo vs exact aggregated: {agree}");
     for e in &exact {
         assert!(e.uncertainty.iter().all(|&u| (0.0..=1.0).contains(&u)));
-        assert!(e.labels.iter().zip(&e.points).all(|(&l, &n)| (l == UNKNOWN_LABEL) == (n == 0)), "unknown exactly where no point fell");
+        assert!(
+            e.labels
+                .iter()
+                .zip(&e.points)
+                .all(|(&l, &n)| (l == UNKNOWN_LABEL) == (n == 0)),
+            "unknown exactly where no point fell"
+        );
     }
     let (a0, a1, a2) = (
         clean.accuracy_vs_world.expect("a0"),
-        accuracy(Segmenter::NoisyOracle { noise: 0.3, seed: 5 }).accuracy_vs_world.expect("a1"),
-        accuracy(Segmenter::NoisyOracle { noise: 0.9, seed: 5 }).accuracy_vs_world.expect("a2"),
+        accuracy(Segmenter::NoisyOracle { noise: 0.3, seed: 5 })
+            .accuracy_vs_world
+            .expect("a1"),
+        accuracy(Segmenter::NoisyOracle { noise: 0.9, seed: 5 })
+            .accuracy_vs_world
+            .expect("a2"),
     );
     eprintln!("accuracy vs world: exact {a0:.3}, noise 0.3 {a1:.3}, noise 0.9 {a2:.3}");
     assert!(a0 > a1 && a1 > a2, "accuracy must fall as noise rises: {a0} {a1} {a2}");
@@ -106,10 +150,21 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
 #[test]
 fn fast_aggregation_equals_the_naive_one() {
     let frames = frames(12);
-    let cfg = PseudoConfig { past: 4, future: 6, ..config() };
+    let cfg = PseudoConfig {
+        past: 4,
+        future: 6,
+        ..config()
+    };
     let seg = Segmenter::NoisyOracle { noise: 0.3, seed: 2 };
-    let segs: Vec<Vec<u8>> = frames.iter().map(|f| seg.segment(&f.image.label, f.image.width, f.image.height, f.index as u64)).collect();
-    let pts: Vec<LabelledPoints> = frames.iter().zip(&segs).map(|(f, s)| label_points(f, &cfg, s)).collect();
+    let segs: Vec<Vec<u8>> = frames
+        .iter()
+        .map(|f| seg.segment(&f.image.label, f.image.width, f.image.height, f.index as u64))
+        .collect();
+    let pts: Vec<LabelledPoints> = frames
+        .iter()
+        .zip(&segs)
+        .map(|(f, s)| label_points(f, &cfg, s))
+        .collect();
     let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
     let fast = aggregate_all(&cfg, &pts, &poses);
     for t in [0, 5, 11] {

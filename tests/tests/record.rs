@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use sim::drive::routes;
-use sim::record_mcap::{read, read_bytes, Recorder};
+use sim::record::mcap::{Recorder, read, read_bytes};
 use sim::simulate::Simulator;
 use sim::{Frame, Scenario, World};
 
@@ -21,7 +21,9 @@ fn simulate(frames: u32) -> (Vec<Frame>, parry3d::math::Pose) {
     let world = World::generate(&scenario.spec.world);
     let mut sim = Simulator::new(&world, &scenario.spec).expect("a graphics adapter");
     let drive = sim.drive(routes(1, 1).0[0], 0);
-    let frames = (0..drive.frames.len()).map(|i| sim.frame(&drive, i, 0).expect("frame")).collect();
+    let frames = (0..drive.frames.len())
+        .map(|i| sim.frame(&drive, i, 0).expect("frame"))
+        .collect();
     (frames, sim.lidar.base_from_lidar)
 }
 
@@ -42,7 +44,11 @@ fn mcap_round_trip_keeps_every_field_and_is_byte_identical() {
     assert!(!dir.join("a.mcap.tmp").exists(), "the temporary file is renamed");
     let (again, _) = simulate(3);
     record(&again, &base, &b);
-    assert_eq!(std::fs::read(&a).expect("a"), std::fs::read(&b).expect("b"), "same scenario and seed, same bytes");
+    assert_eq!(
+        std::fs::read(&a).expect("a"),
+        std::fs::read(&b).expect("b"),
+        "same scenario and seed, same bytes"
+    );
     let back = read(&a).expect("read");
     assert_eq!(back.len(), frames.len());
     for (got, want) in back.iter().zip(&frames) {
@@ -114,18 +120,35 @@ fn truncated_or_corrupt_recordings_are_errors() {
 fn rellis_layout_round_trip() {
     let (frames, _) = simulate(3);
     let dir = scratch("rellis");
-    sim::record_rellis::export(&dir, &frames).expect("export");
-    for f in ["poses.txt", "calib.txt", "camera_info.txt", "transforms.yaml", "os1_cloud_node_kitti_bin/000000.bin", "os1_cloud_node_semantickitti_label_id/000002.label", "pylon_camera_node/000001.png", "pylon_camera_node_label_id/000001.png"] {
+    sim::record::rellis::export(&dir, &frames).expect("export");
+    for f in [
+        "poses.txt",
+        "calib.txt",
+        "camera_info.txt",
+        "transforms.yaml",
+        "os1_cloud_node_kitti_bin/000000.bin",
+        "os1_cloud_node_semantickitti_label_id/000002.label",
+        "pylon_camera_node/000001.png",
+        "pylon_camera_node_label_id/000001.png",
+    ] {
         assert!(dir.join(f).exists(), "{f}");
     }
     // RELLIS-3D's sizes: 16 bytes a point, 4 bytes a label, all rays.
     let n = frames[0].scan.points.len();
-    assert_eq!(std::fs::metadata(dir.join("os1_cloud_node_kitti_bin/000000.bin")).expect("bin").len() as usize, 16 * n);
-    let back = sim::record_rellis::import(&dir, frames[0].scan.beams, 10.0).expect("import");
+    assert_eq!(
+        std::fs::metadata(dir.join("os1_cloud_node_kitti_bin/000000.bin"))
+            .expect("bin")
+            .len() as usize,
+        16 * n
+    );
+    let back = sim::record::rellis::import(&dir, frames[0].scan.beams, 10.0).expect("import");
     assert_eq!(back.len(), frames.len());
     for (got, want) in back.iter().zip(&frames) {
         for (g, w) in got.scan.points.iter().zip(&want.scan.points) {
-            assert_eq!((g.x, g.y, g.z, g.intensity, g.class, g.ring, g.column), (w.x, w.y, w.z, w.intensity, w.class, w.ring, w.column));
+            assert_eq!(
+                (g.x, g.y, g.z, g.intensity, g.class, g.ring, g.column),
+                (w.x, w.y, w.z, w.intensity, w.class, w.ring, w.column)
+            );
         }
         assert_eq!(got.image.rgb, want.image.rgb);
         assert_eq!(got.image.label, want.image.label);
@@ -133,12 +156,18 @@ fn rellis_layout_round_trip() {
         assert!((gp.translation - wp.translation).length() < 1e-5);
         assert!(gp.rotation.dot(wp.rotation).abs() > 1.0 - 1e-6);
         let (gc, wc) = (&got.camera, &want.camera);
-        assert_eq!((gc.fx_px, gc.fy_px, gc.cx_px, gc.cy_px), (wc.fx_px, wc.fy_px, wc.cx_px, wc.cy_px));
+        assert_eq!(
+            (gc.fx_px, gc.fy_px, gc.cx_px, gc.cy_px),
+            (wc.fx_px, wc.fy_px, wc.cx_px, wc.cy_px)
+        );
         assert!((gc.lidar_from_optical.translation - wc.lidar_from_optical.translation).length() < 1e-5);
     }
     // Bad input names the file.
     std::fs::write(dir.join("poses.txt"), "1 2 3\n").expect("write");
-    let e = sim::record_rellis::import(&dir, 32, 10.0).expect_err("bad poses");
-    assert!(e.to_string().contains("poses.txt") && e.to_string().contains("expected 12"), "{e}");
+    let e = sim::record::rellis::import(&dir, 32, 10.0).expect_err("bad poses");
+    assert!(
+        e.to_string().contains("poses.txt") && e.to_string().contains("expected 12"),
+        "{e}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -8,8 +8,8 @@
 use sim::drive::routes;
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
-use ufo::seg2d::{resize_label, resize_rgb, segment, train, ColourClassifier, SegSample, SegTrainConfig};
 use ufo::ConfusionMatrix;
+use ufo::nn::seg2d::{ColourClassifier, SegSample, SegTrainConfig, resize_label, resize_rgb, segment, train};
 
 #[test]
 fn the_network_learns_and_is_scored_against_a_colour_classifier() {
@@ -18,10 +18,29 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
     let world = World::generate(&scenario.spec.world);
     let mut sim = Simulator::new(&world, &scenario.spec).expect("a graphics adapter");
     let (train_routes, eval_routes) = routes(2, 1);
-    let cfg = SegTrainConfig { width: 160, height: 100, steps: 250, batch: 4, learning_rate: 3e-3, seed: 7 };
+    let cfg = SegTrainConfig {
+        width: 160,
+        height: 100,
+        steps: 250,
+        batch: 4,
+        learning_rate: 3e-3,
+        seed: 7,
+    };
     let sample = |f: &sim::Frame| SegSample {
-        rgb: resize_rgb(&f.image.rgb, f.image.width as usize, f.image.height as usize, cfg.width, cfg.height),
-        label: resize_label(&f.image.label, f.image.width as usize, f.image.height as usize, cfg.width, cfg.height),
+        rgb: resize_rgb(
+            &f.image.rgb,
+            f.image.width as usize,
+            f.image.height as usize,
+            cfg.width,
+            cfg.height,
+        ),
+        label: resize_label(
+            &f.image.label,
+            f.image.width as usize,
+            f.image.height as usize,
+            cfg.width,
+            cfg.height,
+        ),
     };
     let mut training = Vec::new();
     for (k, r) in train_routes.iter().enumerate() {
@@ -31,7 +50,10 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
         }
     }
     let d = sim.drive(eval_routes[0], 9);
-    let held_out: Vec<sim::Frame> = (0..d.frames.len()).step_by(4).map(|i| sim.frame(&d, i, 9).expect("frame")).collect();
+    let held_out: Vec<sim::Frame> = (0..d.frames.len())
+        .step_by(4)
+        .map(|i| sim.frame(&d, i, 9).expect("frame"))
+        .collect();
     let (model, losses) = train(&training, &cfg);
     let first: f32 = losses[..10].iter().sum::<f32>() / 10.0;
     let last: f32 = losses[losses.len() - 10..].iter().sum::<f32>() / 10.0;
@@ -44,12 +66,25 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
         base.add(&f.image.label, &colour.segment(&f.image.rgb));
     }
     let (miou_net, miou_colour) = (net.mean_iou().expect("net"), base.mean_iou().expect("colour"));
-    eprintln!("held-out mIoU: network {miou_net:.3}, colour classifier {miou_colour:.3}; accuracy {:.3} vs {:.3}", net.overall_accuracy().unwrap_or(0.0), base.overall_accuracy().unwrap_or(0.0));
+    eprintln!(
+        "held-out mIoU: network {miou_net:.3}, colour classifier {miou_colour:.3}; accuracy {:.3} vs {:.3}",
+        net.overall_accuracy().unwrap_or(0.0),
+        base.overall_accuracy().unwrap_or(0.0)
+    );
     for c in sim::Class::ALL {
         let f = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
         eprintln!("  {:>8}: network {} colour {}", c.name(), f(net.iou(c)), f(base.iou(c)));
     }
-    assert!(miou_net > 0.2 && miou_colour > 0.2, "both segment more than one class: {miou_net} {miou_colour}");
-    let (acc_net, acc_colour) = (net.overall_accuracy().expect("net"), base.overall_accuracy().expect("colour"));
-    assert!(acc_net > acc_colour, "the network beats the colour classifier: accuracy {acc_net:.3} vs {acc_colour:.3}");
+    assert!(
+        miou_net > 0.2 && miou_colour > 0.2,
+        "both segment more than one class: {miou_net} {miou_colour}"
+    );
+    let (acc_net, acc_colour) = (
+        net.overall_accuracy().expect("net"),
+        base.overall_accuracy().expect("colour"),
+    );
+    assert!(
+        acc_net > acc_colour,
+        "the network beats the colour classifier: accuracy {acc_net:.3} vs {acc_colour:.3}"
+    );
 }

@@ -26,17 +26,33 @@ fn shipped_scenarios_all_load() {
     }
     names.sort();
     for required in ["ci", "default", "forest", "meadow", "quarry", "wetland"] {
-        assert!(names.iter().any(|n| n == required), "missing scenario {required}: {names:?}");
+        assert!(
+            names.iter().any(|n| n == required),
+            "missing scenario {required}: {names:?}"
+        );
     }
 }
 
 #[test]
 fn same_seed_same_world_bit_for_bit_whatever_the_threads() {
     let spec = Scenario::embedded_ci().spec.world;
-    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool").install(|| World::generate(&spec));
-    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("pool").install(|| World::generate(&spec));
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool")
+        .install(|| World::generate(&spec));
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .expect("pool")
+        .install(|| World::generate(&spec));
     assert_eq!(one.fingerprint(), two.fingerprint());
-    assert!(one.heights.iter().zip(&two.heights).all(|(a, b)| a.to_bits() == b.to_bits()));
+    assert!(
+        one.heights
+            .iter()
+            .zip(&two.heights)
+            .all(|(a, b)| a.to_bits() == b.to_bits())
+    );
     assert_eq!(one.class_map, two.class_map);
     assert_eq!(one.objects.len(), two.objects.len());
     // A different seed gives a different world.
@@ -53,12 +69,29 @@ fn ground_coverage_matches_the_scenario() {
         let world = World::generate(&scenario.spec.world);
         let got = world.ground_coverage();
         let c = &scenario.spec.world.coverage;
-        for (class, want) in [(Class::Dirt, c.dirt), (Class::Rubble, c.rubble), (Class::Puddle, c.puddle), (Class::Void, c.void)] {
+        for (class, want) in [
+            (Class::Dirt, c.dirt),
+            (Class::Rubble, c.rubble),
+            (Class::Puddle, c.puddle),
+            (Class::Void, c.void),
+        ] {
             let have = got[class.index() as usize];
-            assert!((have - want as f64).abs() <= 0.005, "{}: {class} covers {have:.4}, scenario asks {want}", scenario.name);
+            assert!(
+                (have - want as f64).abs() <= 0.005,
+                "{}: {class} covers {have:.4}, scenario asks {want}",
+                scenario.name
+            );
         }
-        assert!(got[Class::Road.index() as usize] > 0.01, "{}: road missing", scenario.name);
-        assert!(got[Class::Grass.index() as usize] > 0.3, "{}: grass fills the rest", scenario.name);
+        assert!(
+            got[Class::Road.index() as usize] > 0.01,
+            "{}: road missing",
+            scenario.name
+        );
+        assert!(
+            got[Class::Grass.index() as usize] > 0.3,
+            "{}: grass fills the rest",
+            scenario.name
+        );
     }
 }
 
@@ -81,8 +114,18 @@ fn puddles_are_flat_and_lie_in_depressions() {
             seen[start] = true;
             while let Some(c) = queue.pop_front() {
                 let (ix, iy) = (c % g.nx, c / g.nx);
-                assert_eq!(world.heights[c].to_bits(), level.to_bits(), "{}: puddle not flat at ({ix}, {iy})", scenario.name);
-                let nbs = [(ix > 0).then(|| c - 1), (ix + 1 < g.nx).then(|| c + 1), (iy > 0).then(|| c - g.nx), (iy + 1 < g.ny).then(|| c + g.nx)];
+                assert_eq!(
+                    world.heights[c].to_bits(),
+                    level.to_bits(),
+                    "{}: puddle not flat at ({ix}, {iy})",
+                    scenario.name
+                );
+                let nbs = [
+                    (ix > 0).then(|| c - 1),
+                    (ix + 1 < g.nx).then(|| c + 1),
+                    (iy > 0).then(|| c - g.nx),
+                    (iy + 1 < g.ny).then(|| c + g.nx),
+                ];
                 for nb in nbs.into_iter().flatten() {
                     if wet(nb) {
                         if !seen[nb] {
@@ -90,7 +133,12 @@ fn puddles_are_flat_and_lie_in_depressions() {
                             queue.push_back(nb);
                         }
                     } else {
-                        assert!(world.heights[nb] >= level, "{}: dry neighbour of a puddle at ({ix}, {iy}) is below the water ({} < {level})", scenario.name, world.heights[nb]);
+                        assert!(
+                            world.heights[nb] >= level,
+                            "{}: dry neighbour of a puddle at ({ix}, {iy}) is below the water ({} < {level})",
+                            scenario.name,
+                            world.heights[nb]
+                        );
                     }
                 }
             }
@@ -110,9 +158,16 @@ fn road_grade_is_bounded() {
             for i in (0..road.centreline.len().saturating_sub(step)).step_by(step) {
                 let (a, b) = (road.centreline[i], road.centreline[i + step]);
                 let ds = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
-                let (ha, hb) = (world.height_at(a[0], a[1]).expect("inside"), world.height_at(b[0], b[1]).expect("inside"));
+                let (ha, hb) = (
+                    world.height_at(a[0], a[1]).expect("inside"),
+                    world.height_at(b[0], b[1]).expect("inside"),
+                );
                 let grade = (hb - ha).abs() / ds;
-                assert!(grade <= max_grade + 0.01, "{}: grade {grade:.3} at sample {i} exceeds {max_grade}", scenario.name);
+                assert!(
+                    grade <= max_grade + 0.01,
+                    "{}: grade {grade:.3} at sample {i} exceeds {max_grade}",
+                    scenario.name
+                );
             }
         }
     }
@@ -129,13 +184,23 @@ fn every_class_appears_in_the_default_scenario() {
     let grid = BevGrid::paper_crop(0.2);
     for k in 0..world.actors.len() {
         let ([x, y], yaw) = world.actors[k].planar_pose_at(0.0);
-        let pose = Pose::from_parts(Vector::new(x - 8.0 * yaw.cos(), y - 8.0 * yaw.sin(), world.height_at_clamped(x, y) + 1.9), Rot3::from_rotation_z(yaw));
+        let pose = Pose::from_parts(
+            Vector::new(
+                x - 8.0 * yaw.cos(),
+                y - 8.0 * yaw.sin(),
+                world.height_at_clamped(x, y) + 1.9,
+            ),
+            Rot3::from_rotation_z(yaw),
+        );
         if rasterize_truth(&world, &pose, 0.0, &grid).contains(&Class::Dynamic.index()) {
             present[Class::Dynamic.index() as usize] = true;
         }
     }
     for class in Class::ALL {
-        assert!(present[class.index() as usize], "class {class} missing from the default world");
+        assert!(
+            present[class.index() as usize],
+            "class {class} missing from the default world"
+        );
     }
 }
 
@@ -146,16 +211,24 @@ fn heightfield_convention_matches_height_at() {
     let (lo, hi) = world.grid.bounds();
     let mut state = 12345u64;
     let mut next = || {
-        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (state >> 40) as f32 / (1u64 << 24) as f32
     };
     for _ in 0..500 {
         let (x, y) = (lo[0] + (hi[0] - lo[0]) * next(), lo[1] + (hi[1] - lo[1]) * next());
         let ray = Ray::new(Vector::new(x, y, 100.0), Vector::NEG_Z);
-        let hit = world.terrain.cast_ray_and_get_normal(&world.world_from_terrain, &ray, 200.0, true).expect("terrain below");
+        let hit = world
+            .terrain
+            .cast_ray_and_get_normal(&world.world_from_terrain, &ray, 200.0, true)
+            .expect("terrain below");
         let z = 100.0 - hit.time_of_impact;
         let want = world.height_at(x, y).expect("inside");
-        assert!((z - want).abs() < 1e-3, "at ({x}, {y}) parry hits {z}, height_at {want}");
+        assert!(
+            (z - want).abs() < 1e-3,
+            "at ({x}, {y}) parry hits {z}, height_at {want}"
+        );
         assert!(hit.normal.z > 0.0, "normal points up");
     }
 }
@@ -171,16 +244,20 @@ fn a_ray_hit_carries_the_object_label() {
         footprint_radius_m: 0.7,
     }]);
     // Horizontal ray from the origin at 0.25 m height along +x: hits the cube face at 4.5 m.
-    let hit = world.cast_ray(&Ray::new(Vector::new(0.0, 0.0, 0.25), Vector::X), 50.0, 0.0).expect("hit");
+    let hit = world
+        .cast_ray(&Ray::new(Vector::new(0.0, 0.0, 0.25), Vector::X), 50.0, 0.0)
+        .expect("hit");
     assert!((hit.distance_m - 4.5).abs() < 1e-4, "{}", hit.distance_m);
     assert_eq!((hit.class, hit.instance_id), (Class::Static, 42));
     // Straight down elsewhere: the flat ground at z = 0, grass, terrain instance.
-    let hit = world.cast_ray(&Ray::new(Vector::new(-3.013, 2.027, 1.5), Vector::NEG_Z), 50.0, 0.0).expect("hit");
+    let hit = world
+        .cast_ray(&Ray::new(Vector::new(-3.013, 2.027, 1.5), Vector::NEG_Z), 50.0, 0.0)
+        .expect("hit");
     assert!((hit.distance_m - 1.5).abs() < 1e-4);
     assert_eq!((hit.class, hit.instance_id), (Class::Grass, 0));
 }
 
-fn flat_spec() -> sim::scenario::WorldSpec {
+fn flat_spec() -> sim::scenario::spec::WorldSpec {
     tests::flat_empty_spec(40.0, 0.05).world
 }
 
@@ -189,7 +266,13 @@ fn bev_truth_of_a_placed_box_lands_in_the_right_cells_for_a_rotated_pose() {
     let mut world = World::generate(&flat_spec());
     // A box 2 m along x by 1 m along y, 1 m tall, centred at world (10, 5), turned 30 degrees.
     let box_pose = Pose::from_parts(Vector::new(10.0, 5.0, 0.5), Rot3::from_rotation_z(FRAC_PI_3 / 2.0));
-    world.insert_objects(vec![Object { instance_id: 7, kind: ObjectKind::Building, world_from_object: box_pose, shape: SharedShape::cuboid(1.0, 0.5, 0.5), footprint_radius_m: 1.2 }]);
+    world.insert_objects(vec![Object {
+        instance_id: 7,
+        kind: ObjectKind::Building,
+        world_from_object: box_pose,
+        shape: SharedShape::cuboid(1.0, 0.5, 0.5),
+        footprint_radius_m: 1.2,
+    }]);
     // The LiDAR at (4, -3), 1.8 m up, heading 60 degrees.
     let lidar = Pose::from_parts(Vector::new(4.0, -3.0, 1.8), Rot3::from_rotation_z(FRAC_PI_3));
     let grid = BevGrid::paper_crop(0.2);
@@ -207,7 +290,11 @@ fn bev_truth_of_a_placed_box_lands_in_the_right_cells_for_a_rotated_pose() {
                 assert_eq!(label, Class::Static.index(), "cell ({row}, {col}) inside the box");
                 inside += 1;
             } else if mx > 1.0 + 0.05 || my > 0.5 + 0.05 {
-                let expected = if world.grid.nearest(in_world.x, in_world.y).is_some() { Class::Grass.index() } else { sim::UNKNOWN_LABEL };
+                let expected = if world.grid.nearest(in_world.x, in_world.y).is_some() {
+                    Class::Grass.index()
+                } else {
+                    sim::UNKNOWN_LABEL
+                };
                 assert_eq!(label, expected, "cell ({row}, {col}) outside the box");
             }
             if label == Class::Static.index() {
@@ -233,9 +320,19 @@ fn an_actor_moves_and_is_dynamic() {
     let (p0, _) = a.planar_pose_at(0.0);
     let (p1, _) = a.planar_pose_at(1.0);
     let moved = ((p0[0] - p1[0]).powi(2) + (p0[1] - p1[1]).powi(2)).sqrt();
-    assert!(moved > 0.5 * a.speed_mps && moved <= a.speed_mps * 1.001 + 1e-3, "moved {moved} m in 1 s at {} m/s", a.speed_mps);
+    assert!(
+        moved > 0.5 * a.speed_mps && moved <= a.speed_mps * 1.001 + 1e-3,
+        "moved {moved} m in 1 s at {} m/s",
+        a.speed_mps
+    );
     let pose = world.actor_pose(0, 1.0);
-    let hit = world.cast_ray(&Ray::new(pose.translation + Vector::new(0.0, 0.0, 5.0), Vector::NEG_Z), 10.0, 1.0).expect("hit");
+    let hit = world
+        .cast_ray(
+            &Ray::new(pose.translation + Vector::new(0.0, 0.0, 5.0), Vector::NEG_Z),
+            10.0,
+            1.0,
+        )
+        .expect("hit");
     assert_eq!(hit.class, Class::Dynamic);
     assert_eq!(hit.instance_id, a.object.instance_id);
 }

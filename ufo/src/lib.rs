@@ -3,14 +3,10 @@
 //! network (sparse 3D U-Nets with attentive fusion, BEV compression, 2D U-Net), its
 //! uncertainty-weighted training (Eq. 5) and the metrics.
 
-pub mod audit;
-pub mod labels;
 pub mod metrics;
-pub mod network;
+pub mod nn;
 pub mod pseudo;
-pub mod seg2d;
 pub mod segment;
-pub mod sparse;
 pub mod train;
 pub mod voxel;
 

@@ -11,14 +11,20 @@ pub struct ConfusionMatrix {
 
 impl Default for ConfusionMatrix {
     fn default() -> Self {
-        ConfusionMatrix { counts: [[0; Class::COUNT]; Class::COUNT] }
+        ConfusionMatrix {
+            counts: [[0; Class::COUNT]; Class::COUNT],
+        }
     }
 }
 
 impl ConfusionMatrix {
     /// Adds cell pairs; cells whose truth or prediction is unknown are skipped.
     pub fn add(&mut self, truth: &[u8], prediction: &[u8]) {
-        assert_eq!(truth.len(), prediction.len(), "truth and prediction cover the same cells");
+        assert_eq!(
+            truth.len(),
+            prediction.len(),
+            "truth and prediction cover the same cells"
+        );
         for (&t, &p) in truth.iter().zip(prediction) {
             if t == UNKNOWN_LABEL || p == UNKNOWN_LABEL || t as usize >= Class::COUNT || p as usize >= Class::COUNT {
                 continue;
@@ -85,7 +91,10 @@ impl ConfusionMatrix {
 pub fn auroc(score: &[f32], positive: &[bool]) -> Option<f64> {
     let mut pairs: Vec<(f32, bool)> = score.iter().copied().zip(positive.iter().copied()).collect();
     pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let (n_pos, n_neg) = (pairs.iter().filter(|p| p.1).count() as f64, pairs.iter().filter(|p| !p.1).count() as f64);
+    let (n_pos, n_neg) = (
+        pairs.iter().filter(|p| p.1).count() as f64,
+        pairs.iter().filter(|p| !p.1).count() as f64,
+    );
     if n_pos == 0.0 || n_neg == 0.0 {
         return None;
     }

@@ -47,7 +47,9 @@ impl Segmenter {
     pub fn segment(&self, label: &[u8], width: u32, height: u32, index: u64) -> Vec<u8> {
         match *self {
             Segmenter::Exact => label.to_vec(),
-            Segmenter::NoisyOracle { noise, seed } => noisy(label, width as usize, height as usize, noise, hash(seed, index)),
+            Segmenter::NoisyOracle { noise, seed } => {
+                noisy(label, width as usize, height as usize, noise, hash(seed, index))
+            }
         }
     }
 }
@@ -60,7 +62,10 @@ fn noisy(label: &[u8], w: usize, h: usize, noise: f32, seed: u64) -> Vec<u8> {
     // Blobs: discs where the class turns into its confusable partner.
     let blobs = (noise * 40.0).round() as u64;
     for b in 0..blobs {
-        let (cx, cy) = (unit(hash(seed, 3 * b)) * w as f32, unit(hash(seed, 3 * b + 1)) * h as f32);
+        let (cx, cy) = (
+            unit(hash(seed, 3 * b)) * w as f32,
+            unit(hash(seed, 3 * b + 1)) * h as f32,
+        );
         let r = 3.0 + unit(hash(seed, 3 * b + 2)) * 0.08 * w as f32;
         let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize).min(w - 1));
         let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize).min(h - 1));
@@ -81,15 +86,23 @@ fn noisy(label: &[u8], w: usize, h: usize, noise: f32, seed: u64) -> Vec<u8> {
             if here == UNKNOWN_LABEL {
                 continue;
             }
-            let neighbour = [(1isize, 0isize), (-1, 0), (0, 1), (0, -1), (2, 0), (0, 2)].iter().find_map(|&(dx, dy)| {
-                let (nx, ny) = (x as isize + dx, y as isize + dy);
-                (nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h && label[ny as usize * w + nx as usize] != here).then(|| label[ny as usize * w + nx as usize])
-            });
+            let neighbour = [(1isize, 0isize), (-1, 0), (0, 1), (0, -1), (2, 0), (0, 2)]
+                .iter()
+                .find_map(|&(dx, dy)| {
+                    let (nx, ny) = (x as isize + dx, y as isize + dy);
+                    (nx >= 0
+                        && ny >= 0
+                        && (nx as usize) < w
+                        && (ny as usize) < h
+                        && label[ny as usize * w + nx as usize] != here)
+                        .then(|| label[ny as usize * w + nx as usize])
+                });
             if let Some(n) = neighbour
-                && unit(hv) < 0.8 * noise {
-                    out[i] = n;
-                    continue;
-                }
+                && unit(hv) < 0.8 * noise
+            {
+                out[i] = n;
+                continue;
+            }
             if unit(hash(hv, 7)) < 0.05 * noise {
                 out[i] = confusable(here);
             }
@@ -105,9 +118,33 @@ mod tests {
     #[test]
     fn noise_zero_is_exact_and_noise_corrupts_more_as_it_rises() {
         let (w, h) = (64usize, 40usize);
-        let label: Vec<u8> = (0..w * h).map(|i| if (i % w) < 30 { Class::Grass.index() } else { Class::Dirt.index() }).collect();
-        assert_eq!(Segmenter::NoisyOracle { noise: 0.0, seed: 1 }.segment(&label, w as u32, h as u32, 0), label);
-        let wrong = |noise| Segmenter::NoisyOracle { noise, seed: 1 }.segment(&label, w as u32, h as u32, 0).iter().zip(&label).filter(|(a, b)| a != b).count();
-        assert!(wrong(0.1) < wrong(0.4) && wrong(0.4) < wrong(0.9), "{} {} {}", wrong(0.1), wrong(0.4), wrong(0.9));
+        let label: Vec<u8> = (0..w * h)
+            .map(|i| {
+                if (i % w) < 30 {
+                    Class::Grass.index()
+                } else {
+                    Class::Dirt.index()
+                }
+            })
+            .collect();
+        assert_eq!(
+            Segmenter::NoisyOracle { noise: 0.0, seed: 1 }.segment(&label, w as u32, h as u32, 0),
+            label
+        );
+        let wrong = |noise| {
+            Segmenter::NoisyOracle { noise, seed: 1 }
+                .segment(&label, w as u32, h as u32, 0)
+                .iter()
+                .zip(&label)
+                .filter(|(a, b)| a != b)
+                .count()
+        };
+        assert!(
+            wrong(0.1) < wrong(0.4) && wrong(0.4) < wrong(0.9),
+            "{} {} {}",
+            wrong(0.1),
+            wrong(0.4),
+            wrong(0.9)
+        );
     }
 }

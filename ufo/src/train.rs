@@ -15,14 +15,14 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use burn::store::{ModuleSnapshot, SafetensorsStore};
 use burn::tensor::activation::log_softmax;
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sim::{Class, UNKNOWN_LABEL};
 
-use crate::network::{FusionNet, Geometry, NetConfig};
-use crate::voxel::{voxelise, Augment, ScanInput, Voxels};
+use crate::nn::fusion::{FusionNet, Geometry, NetConfig};
+use crate::voxel::{Augment, ScanInput, Voxels, voxelise};
 
 /// One training frame: a scan with its image features, and the BEV pseudo-labels of its
 /// reference frame.
@@ -56,17 +56,38 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// The paper's: Adam 3e-4, batch 8, 30 epochs, augmentations on.
     pub fn paper() -> TrainConfig {
-        TrainConfig { learning_rate: 3e-4, batch: 8, epochs: 30, tau: 0.5, uncertainty_weighted: true, augment: true, seed: 7, checkpoint_every: 200 }
+        TrainConfig {
+            learning_rate: 3e-4,
+            batch: 8,
+            epochs: 30,
+            tau: 0.5,
+            uncertainty_weighted: true,
+            augment: true,
+            seed: 7,
+            checkpoint_every: 200,
+        }
     }
 
     /// Scaled for 2 cores: batch 2, 3 epochs, a larger step (2e-3) to learn in few steps.
     pub fn lean() -> TrainConfig {
-        TrainConfig { learning_rate: 2e-3, batch: 2, epochs: 3, checkpoint_every: 50, ..TrainConfig::paper() }
+        TrainConfig {
+            learning_rate: 2e-3,
+            batch: 2,
+            epochs: 3,
+            checkpoint_every: 50,
+            ..TrainConfig::paper()
+        }
     }
 
     /// Tiny, for tests.
     pub fn ci() -> TrainConfig {
-        TrainConfig { learning_rate: 3e-3, batch: 2, epochs: 2, checkpoint_every: 20, ..TrainConfig::paper() }
+        TrainConfig {
+            learning_rate: 3e-3,
+            batch: 2,
+            epochs: 2,
+            checkpoint_every: 20,
+            ..TrainConfig::paper()
+        }
     }
 
     pub fn steps_per_epoch(&self, samples: usize) -> usize {
@@ -111,7 +132,13 @@ struct CheckpointState {
 }
 
 /// Per cell: the Eq. 5 weight times the one-hot label, `[B, K, H, W]`, and the labelled cells.
-pub fn loss_targets(labels: &[&[u8]], uncertainty: &[&[f32]], cells: usize, tau: f32, weighted: bool) -> (Vec<f32>, usize) {
+pub fn loss_targets(
+    labels: &[&[u8]],
+    uncertainty: &[&[f32]],
+    cells: usize,
+    tau: f32,
+    weighted: bool,
+) -> (Vec<f32>, usize) {
     let k = Class::COUNT;
     let mut t = vec![0.0f32; labels.len() * k * cells];
     let mut count = 0;
@@ -149,12 +176,25 @@ pub fn batch_of(cfg: &TrainConfig, samples: usize, step: usize) -> Vec<(usize, A
     let b = cfg.batch.max(1);
     order[within * b..((within + 1) * b).min(samples)]
         .iter()
-        .map(|&i| (i, if cfg.augment { Augment::random(mix(mix(cfg.seed, step as u64), i as u64 + 1)) } else { Augment::default() }))
+        .map(|&i| {
+            (
+                i,
+                if cfg.augment {
+                    Augment::random(mix(mix(cfg.seed, step as u64), i as u64 + 1))
+                } else {
+                    Augment::default()
+                },
+            )
+        })
         .collect()
 }
 
 /// Voxels, geometry and (augmented) label targets of a batch.
-pub fn prepare(net: &NetConfig, samples: &[TrainSample], batch: &[(usize, Augment)]) -> (Voxels, Geometry, Vec<Vec<u8>>, Vec<Vec<f32>>) {
+pub fn prepare(
+    net: &NetConfig,
+    samples: &[TrainSample],
+    batch: &[(usize, Augment)],
+) -> (Voxels, Geometry, Vec<Vec<u8>>, Vec<Vec<f32>>) {
     let scans: Vec<(&ScanInput, Augment)> = batch.iter().map(|&(i, a)| (&samples[i].scan, a)).collect();
     let v = voxelise(&net.voxel, &scans);
     let g = Geometry::new(&v, &net.voxel);
@@ -180,7 +220,10 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
 
 /// Saves weights (safetensors) to `path`, atomically.
 pub fn save_weights<M: ModuleSnapshot>(model: &M, path: &Path) -> Result<(), TrainError> {
-    let err = |message: String| TrainError::Checkpoint { path: path.to_path_buf(), message };
+    let err = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
     let mut store = SafetensorsStore::from_bytes(None);
     model.save_into(&mut store).map_err(|e| err(format!("{e:?}")))?;
     let bytes = store.get_bytes().map_err(|e| err(format!("{e:?}")))?;
@@ -189,12 +232,18 @@ pub fn save_weights<M: ModuleSnapshot>(model: &M, path: &Path) -> Result<(), Tra
 
 /// Loads weights saved by [`save_weights`] into a module of the same configuration.
 pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, TrainError> {
-    let err = |message: String| TrainError::Checkpoint { path: path.to_path_buf(), message };
+    let err = |message: String| TrainError::Checkpoint {
+        path: path.to_path_buf(),
+        message,
+    };
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = model.load_from(&mut store).map_err(|e| err(format!("{e:?}")))?;
     if !result.missing.is_empty() {
-        return Err(err(format!("tensors missing from the checkpoint: {:?}", result.missing)));
+        return Err(err(format!(
+            "tensors missing from the checkpoint: {:?}",
+            result.missing
+        )));
     }
     Ok(model)
 }
@@ -204,7 +253,11 @@ pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, T
 /// configurations). `stop_after` ends the run early after that many steps of this run (what
 /// a kill does, for tests). Returns the network in evaluation mode.
 pub fn train(
-    net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], checkpoints: Option<&Path>, stop_after: Option<usize>,
+    net_cfg: &NetConfig,
+    cfg: &TrainConfig,
+    samples: &[TrainSample],
+    checkpoints: Option<&Path>,
+    stop_after: Option<usize>,
     on_step: &mut dyn FnMut(StepReport),
 ) -> Result<(FusionNet, TrainReport), TrainError> {
     if samples.is_empty() {
@@ -218,11 +271,16 @@ pub fn train(
     let mut start_step = 0;
     let mut losses = Vec::new();
     if let Some(dir) = checkpoints {
-        std::fs::create_dir_all(dir).map_err(|e| TrainError::Checkpoint { path: dir.to_path_buf(), message: e.to_string() })?;
+        std::fs::create_dir_all(dir).map_err(|e| TrainError::Checkpoint {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?;
         let state_path = dir.join("state.json");
         if let Ok(text) = std::fs::read_to_string(&state_path) {
-            let state: CheckpointState = serde_json::from_str(&text)
-                .map_err(|e| TrainError::Checkpoint { path: state_path.clone(), message: e.to_string() })?;
+            let state: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint {
+                path: state_path.clone(),
+                message: e.to_string(),
+            })?;
             if state.net == *net_cfg && state.train == *cfg {
                 model = load_weights(model, &dir.join("model.safetensors"))?;
                 start_step = state.step;
@@ -236,10 +294,19 @@ pub fn train(
     let save = |model: &FusionNet, step: usize, losses: &[f32]| -> Result<(), TrainError> {
         let Some(dir) = checkpoints else { return Ok(()) };
         save_weights(model, &dir.join("model.safetensors"))?;
-        let state = CheckpointState { step, net: net_cfg.clone(), train: cfg.clone(), losses: losses.to_vec() };
+        let state = CheckpointState {
+            step,
+            net: net_cfg.clone(),
+            train: cfg.clone(),
+            losses: losses.to_vec(),
+        };
         let path = dir.join("state.json");
-        write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes())
-            .map_err(|e| TrainError::Checkpoint { path, message: e.to_string() })
+        write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(|e| {
+            TrainError::Checkpoint {
+                path,
+                message: e.to_string(),
+            }
+        })
     };
     let mut step = start_step;
     while step < total {
@@ -259,12 +326,22 @@ pub fn train(
         model = optim.step(cfg.learning_rate, model, grads);
         losses.push(value);
         step += 1;
-        on_step(StepReport { step, total, loss: value, frames_per_s: batch.len() as f64 / t0.elapsed().as_secs_f64().max(1e-9) });
+        on_step(StepReport {
+            step,
+            total,
+            loss: value,
+            frames_per_s: batch.len() as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        });
         if step % cfg.checkpoint_every.max(1) == 0 || step == total {
             save(&model, step, &losses)?;
         }
     }
-    let report = TrainReport { steps: step, resumed_from: start_step, losses, secs: began.elapsed().as_secs_f64() };
+    let report = TrainReport {
+        steps: step,
+        resumed_from: start_step,
+        losses,
+        secs: began.elapsed().as_secs_f64(),
+    };
     Ok((model.valid(), report))
 }
 

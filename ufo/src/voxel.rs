@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sim::{BevGrid, Frame, UNKNOWN_LABEL};
 
-use crate::sparse::Coord;
+use crate::nn::sparse::Coord;
 
 /// The voxel grid of a preset, in the LiDAR frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -79,7 +79,10 @@ impl ScanInput {
     /// map's pixel (the map may be smaller than the image).
     pub fn from_frame(frame: &Frame, features: FeatureMap) -> ScanInput {
         let (iw, ih) = (frame.image.width as usize, frame.image.height as usize);
-        let mut out = ScanInput { features, ..Default::default() };
+        let mut out = ScanInput {
+            features,
+            ..Default::default()
+        };
         for p in frame.scan.points.iter().filter(|p| p.is_return()) {
             let v = p.position();
             out.points.push([v.x, v.y, v.z]);
@@ -141,7 +144,10 @@ impl Augment {
                 let x = grid.x_min_m + (r as f32 + 0.5) * grid.cell_size_m;
                 let y = grid.y_min_m + (c as f32 + 0.5) * grid.cell_size_m;
                 let s = self.invert([x, y, 0.0]);
-                let (sr, sc) = ((s[0] - grid.x_min_m) / grid.cell_size_m, (s[1] - grid.y_min_m) / grid.cell_size_m);
+                let (sr, sc) = (
+                    (s[0] - grid.x_min_m) / grid.cell_size_m,
+                    (s[1] - grid.y_min_m) / grid.cell_size_m,
+                );
                 if sr >= 0.0 && sc >= 0.0 && (sr as usize) < rows && (sc as usize) < cols {
                     let i = sr as usize * cols + sc as usize;
                     l[r * cols + c] = labels[i];
@@ -174,10 +180,17 @@ pub struct Voxels {
 /// voxels in order of their first point.
 pub fn voxelise(cfg: &VoxelConfig, scans: &[(&ScanInput, Augment)]) -> Voxels {
     let channels = scans.first().map_or(0, |s| s.0.features.channels);
-    let mut out = Voxels { batch: scans.len(), image_channels: channels, ..Default::default() };
+    let mut out = Voxels {
+        batch: scans.len(),
+        image_channels: channels,
+        ..Default::default()
+    };
     let n = cfg.max_points.max(1);
     for (b, (scan, aug)) in scans.iter().enumerate() {
-        assert_eq!(scan.features.channels, channels, "every scan of a batch has the same feature channels");
+        assert_eq!(
+            scan.features.channels, channels,
+            "every scan of a batch has the same feature channels"
+        );
         let mut index: std::collections::HashMap<[i32; 3], usize> = std::collections::HashMap::new();
         let mut members: Vec<Vec<u32>> = Vec::new();
         let mut feature_sum: Vec<(Vec<f32>, u32)> = Vec::new();

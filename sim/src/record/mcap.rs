@@ -1,0 +1,539 @@
+//! MCAP recordings with Foxglove's well-known schemas (protobuf, from the `foxglove` crate), so
+//! a recording opens in Foxglove with everything shown; and the reader back into [`Frame`]s.
+//!
+//! Topics (log time = simulated time): `/lidar/points` (foxglove.PointCloud: x, y, z,
+//! intensity, range, time_offset, ring, column, instance, class), `/camera/image` (RawImage
+//! rgb8), `/camera/label` (RawImage mono8, class index), `/camera/depth` (RawImage 32FC1,
+//! metres), `/camera/calibration` (CameraCalibration), `/tf` (FrameTransforms world -> base
+//! -> lidar -> camera), `/pose` (PoseInFrame, the SLAM LiDAR pose), `/pose/exact`, `/bev/truth`
+//! (Grid, uint8 class, 255 unknown, in the LiDAR frame).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use foxglove::messages::{self as fm, packed_element_field::NumericType};
+use foxglove::{Decode, Encode};
+use parry3d::math::{Pose, Rot3, Vector};
+
+use crate::bev::BevGrid;
+use crate::frame::{BevTruth, Frame};
+use crate::sensor::camera::model::CameraModel;
+use crate::sensor::camera::render::CameraFrame;
+use crate::sensor::lidar::model::{LidarPoint, Scan};
+
+/// Why a recording could not be written or read.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("{file}: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("{file}: not a valid MCAP recording: {source}")]
+    Mcap { file: String, source: mcap::McapError },
+    #[error("{file}: message {topic} at {log_time_ns} ns does not decode: {message}")]
+    Decode {
+        file: String,
+        topic: String,
+        log_time_ns: u64,
+        message: String,
+    },
+    #[error("{file}: {message}")]
+    Content { file: String, message: String },
+}
+
+/// Bytes per point in `/lidar/points`.
+const POINT_STRIDE: u32 = 36;
+/// Topics, in writing order.
+pub const TOPICS: [&str; 9] = [
+    "/lidar/points",
+    "/camera/image",
+    "/camera/label",
+    "/camera/depth",
+    "/camera/calibration",
+    "/tf",
+    "/pose",
+    "/pose/exact",
+    "/bev/truth",
+];
+
+fn ts(t: f64) -> fm::Timestamp {
+    let ns = (t * 1e9).round().max(0.0) as u64;
+    fm::Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+fn fx_pose(p: &Pose) -> fm::Pose {
+    fm::Pose {
+        position: Some(fm::Vector3 {
+            x: p.translation.x as f64,
+            y: p.translation.y as f64,
+            z: p.translation.z as f64,
+        }),
+        orientation: Some(fm::Quaternion {
+            x: p.rotation.x as f64,
+            y: p.rotation.y as f64,
+            z: p.rotation.z as f64,
+            w: p.rotation.w as f64,
+        }),
+    }
+}
+
+fn our_pose(p: &fm::Pose) -> Pose {
+    let t = p.position.unwrap_or_default();
+    let q = p.orientation.unwrap_or(fm::Quaternion {
+        x: 0.0,
+        y: 0.0,
+        z: 0.0,
+        w: 1.0,
+    });
+    Pose::from_parts(
+        Vector::new(t.x as f32, t.y as f32, t.z as f32),
+        Rot3::from_xyzw(q.x as f32, q.y as f32, q.z as f32, q.w as f32),
+    )
+}
+
+fn transform(t: f64, parent: &str, child: &str, p: &Pose) -> fm::FrameTransform {
+    let fp = fx_pose(p);
+    fm::FrameTransform {
+        timestamp: Some(ts(t)),
+        parent_frame_id: parent.into(),
+        child_frame_id: child.into(),
+        translation: fp.position,
+        rotation: fp.orientation,
+    }
+}
+
+fn field(name: &str, offset: u32, ty: NumericType) -> fm::PackedElementField {
+    fm::PackedElementField {
+        name: name.into(),
+        offset,
+        r#type: ty as i32,
+    }
+}
+
+/// A recording being written: to `<path>.tmp`, renamed to `path` by [`Recorder::finish`].
+pub struct Recorder {
+    path: std::path::PathBuf,
+    tmp: std::path::PathBuf,
+    writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
+    channels: BTreeMap<&'static str, u16>,
+    sequence: u32,
+}
+
+impl Recorder {
+    /// Starts a recording.
+    pub fn create(path: &Path) -> Result<Recorder, RecordError> {
+        let file = path.display().to_string();
+        let tmp = path.with_extension("mcap.tmp");
+        let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io {
+            file: tmp.display().to_string(),
+            source,
+        })?;
+        let mut writer = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(1)
+            .profile("")
+            .library("ufo-bench")
+            .create(std::io::BufWriter::new(f))
+            .map_err(|source| RecordError::Mcap {
+                file: file.clone(),
+                source,
+            })?;
+        let mut channels = BTreeMap::new();
+        let meta = BTreeMap::new();
+        let mut add =
+            |topic: &'static str, schema: Option<foxglove::Schema>, encoding: String| -> Result<(), mcap::McapError> {
+                let schema = schema.expect("foxglove's messages have schemas");
+                let sid = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
+                channels.insert(topic, writer.add_channel(sid, topic, &encoding, &meta)?);
+                Ok(())
+            };
+        (|| {
+            add(
+                "/lidar/points",
+                fm::PointCloud::get_schema(),
+                fm::PointCloud::get_message_encoding(),
+            )?;
+            for t in ["/camera/image", "/camera/label", "/camera/depth"] {
+                add(t, fm::RawImage::get_schema(), fm::RawImage::get_message_encoding())?;
+            }
+            add(
+                "/camera/calibration",
+                fm::CameraCalibration::get_schema(),
+                fm::CameraCalibration::get_message_encoding(),
+            )?;
+            add(
+                "/tf",
+                fm::FrameTransforms::get_schema(),
+                fm::FrameTransforms::get_message_encoding(),
+            )?;
+            for t in ["/pose", "/pose/exact"] {
+                add(
+                    t,
+                    fm::PoseInFrame::get_schema(),
+                    fm::PoseInFrame::get_message_encoding(),
+                )?;
+            }
+            add("/bev/truth", fm::Grid::get_schema(), fm::Grid::get_message_encoding())
+        })()
+        .map_err(|source| RecordError::Mcap {
+            file: file.clone(),
+            source,
+        })?;
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            tmp,
+            writer,
+            channels,
+            sequence: 0,
+        })
+    }
+
+    fn put<M: Encode>(&mut self, topic: &str, t: f64, message: &M) -> Result<(), RecordError> {
+        let mut buf = Vec::with_capacity(message.encoded_len().unwrap_or(256));
+        message.encode(&mut buf).map_err(|e| RecordError::Content {
+            file: self.path.display().to_string(),
+            message: format!("encoding {topic}: {e}"),
+        })?;
+        let ns = (t * 1e9).round().max(0.0) as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channels[topic],
+            sequence: self.sequence,
+            log_time: ns,
+            publish_time: ns,
+        };
+        self.sequence += 1;
+        self.writer
+            .write_to_known_channel(&header, &buf)
+            .map_err(|source| RecordError::Mcap {
+                file: self.path.display().to_string(),
+                source,
+            })
+    }
+
+    /// Appends one frame on every topic.
+    pub fn write(&mut self, frame: &Frame, base_from_lidar: &Pose) -> Result<(), RecordError> {
+        let t = frame.stamp_s;
+        let mut data = Vec::with_capacity(frame.scan.points.len() * POINT_STRIDE as usize);
+        for p in &frame.scan.points {
+            for v in [p.x, p.y, p.z, p.intensity, p.range_m, p.time_offset_s] {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            data.extend_from_slice(&p.ring.to_le_bytes());
+            data.extend_from_slice(&p.column.to_le_bytes());
+            data.extend_from_slice(&p.instance_id.to_le_bytes());
+            data.extend_from_slice(&[p.class, 0, 0, 0]);
+        }
+        let cloud = fm::PointCloud {
+            timestamp: Some(ts(t)),
+            frame_id: "lidar".into(),
+            pose: Some(fx_pose(&Pose::IDENTITY)),
+            point_stride: POINT_STRIDE,
+            fields: vec![
+                field("x", 0, NumericType::Float32),
+                field("y", 4, NumericType::Float32),
+                field("z", 8, NumericType::Float32),
+                field("intensity", 12, NumericType::Float32),
+                field("range", 16, NumericType::Float32),
+                field("time_offset", 20, NumericType::Float32),
+                field("ring", 24, NumericType::Uint16),
+                field("column", 26, NumericType::Uint16),
+                field("instance", 28, NumericType::Uint32),
+                field("class", 32, NumericType::Uint8),
+            ],
+            data: data.into(),
+        };
+        self.put("/lidar/points", t, &cloud)?;
+        let img = &frame.image;
+        let raw = |encoding: &str, step: u32, data: Vec<u8>| fm::RawImage {
+            timestamp: Some(ts(t)),
+            frame_id: "camera".into(),
+            width: img.width,
+            height: img.height,
+            encoding: encoding.into(),
+            step,
+            data: data.into(),
+        };
+        self.put("/camera/image", t, &raw("rgb8", img.width * 3, img.rgb.clone()))?;
+        self.put("/camera/label", t, &raw("mono8", img.width, img.label.clone()))?;
+        let depth: Vec<u8> = img.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+        self.put("/camera/depth", t, &raw("32FC1", img.width * 4, depth))?;
+        let c = &frame.camera;
+        let k = [c.fx_px, 0.0, c.cx_px, 0.0, c.fy_px, c.cy_px, 0.0, 0.0, 1.0]
+            .map(|v| v as f64)
+            .to_vec();
+        let p = c.k_3x4().iter().flatten().map(|&v| v as f64).collect();
+        let calib = fm::CameraCalibration {
+            timestamp: Some(ts(t)),
+            frame_id: "camera".into(),
+            width: c.width_px,
+            height: c.height_px,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k,
+            r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p,
+        };
+        self.put("/camera/calibration", t, &calib)?;
+        let exact = frame.exact_world_from_lidar.unwrap_or(frame.world_from_lidar);
+        let tf = fm::FrameTransforms {
+            transforms: vec![
+                transform(t, "world", "base", &(exact * base_from_lidar.inverse())),
+                transform(t, "base", "lidar", base_from_lidar),
+                transform(t, "lidar", "camera", &c.lidar_from_optical),
+            ],
+        };
+        self.put("/tf", t, &tf)?;
+        self.put(
+            "/pose",
+            t,
+            &fm::PoseInFrame {
+                timestamp: Some(ts(t)),
+                frame_id: "world".into(),
+                pose: Some(fx_pose(&frame.world_from_lidar)),
+            },
+        )?;
+        if let Some(e) = frame.exact_world_from_lidar {
+            self.put(
+                "/pose/exact",
+                t,
+                &fm::PoseInFrame {
+                    timestamp: Some(ts(t)),
+                    frame_id: "world".into(),
+                    pose: Some(fx_pose(&e)),
+                },
+            )?;
+        }
+        if let Some(truth) = &frame.bev_truth {
+            // Foxglove's grid: columns along the frame's x, rows along y; ours: rows along x.
+            let g = truth.grid;
+            let (rows, cols) = (g.rows(), g.cols());
+            let mut cells = vec![0u8; rows * cols];
+            for r in 0..rows {
+                for col in 0..cols {
+                    cells[col * rows + r] = truth.labels[r * cols + col];
+                }
+            }
+            let grid = fm::Grid {
+                timestamp: Some(ts(t)),
+                frame_id: "lidar".into(),
+                pose: Some(fx_pose(&Pose::from_translation(Vector::new(g.x_min_m, g.y_min_m, 0.0)))),
+                column_count: rows as u32,
+                cell_size: Some(fm::Vector2 {
+                    x: g.cell_size_m as f64,
+                    y: g.cell_size_m as f64,
+                }),
+                row_stride: rows as u32,
+                cell_stride: 1,
+                fields: vec![field("class", 0, NumericType::Uint8)],
+                data: cells.into(),
+            };
+            self.put("/bev/truth", t, &grid)?;
+        }
+        Ok(())
+    }
+
+    /// Gives the recording up: the temporary file is removed.
+    pub fn abandon(self) {
+        drop(self.writer);
+        let _ = std::fs::remove_file(&self.tmp);
+    }
+
+    /// Finishes the file and renames it into place.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        let file = self.path.display().to_string();
+        self.writer.finish().map_err(|source| RecordError::Mcap {
+            file: file.clone(),
+            source,
+        })?;
+        drop(self.writer);
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io { file, source })
+    }
+}
+
+fn decode<M: Decode>(file: &str, m: &mcap::Message) -> Result<M, RecordError> {
+    M::decode(&m.data[..]).map_err(|e| RecordError::Decode {
+        file: file.into(),
+        topic: m.channel.topic.clone(),
+        log_time_ns: m.log_time,
+        message: e.to_string(),
+    })
+}
+
+/// Reads a recording back into frames. Chunk CRCs are checked; a truncated or corrupt file is
+/// an error naming the file.
+pub fn read(path: &Path) -> Result<Vec<Frame>, RecordError> {
+    let file = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+        file: file.clone(),
+        source,
+    })?;
+    read_bytes(&bytes, &file)
+}
+
+/// As [`read`], from bytes already in memory; `file` names them in errors.
+pub fn read_bytes(bytes: &[u8], file: &str) -> Result<Vec<Frame>, RecordError> {
+    let mcap_err = |source| RecordError::Mcap {
+        file: file.into(),
+        source,
+    };
+    let content = |message: String| RecordError::Content {
+        file: file.into(),
+        message,
+    };
+    let stream = mcap::MessageStream::new_with_options(bytes, mcap::read::Options::ValidateChunkCrcs.into())
+        .map_err(mcap_err)?;
+    let mut frames: BTreeMap<u64, PartialFrame> = BTreeMap::new();
+    for m in stream {
+        let m = m.map_err(mcap_err)?;
+        let f = frames.entry(m.log_time).or_default();
+        match m.channel.topic.as_str() {
+            "/lidar/points" => f.cloud = Some(decode(file, &m)?),
+            "/camera/image" => f.image = Some(decode(file, &m)?),
+            "/camera/label" => f.label = Some(decode(file, &m)?),
+            "/camera/depth" => f.depth = Some(decode(file, &m)?),
+            "/camera/calibration" => f.calib = Some(decode(file, &m)?),
+            "/tf" => f.tf = Some(decode(file, &m)?),
+            "/pose" => f.pose = Some(decode(file, &m)?),
+            "/pose/exact" => f.exact = Some(decode(file, &m)?),
+            "/bev/truth" => f.grid = Some(decode(file, &m)?),
+            _ => {}
+        }
+    }
+    frames
+        .into_iter()
+        .enumerate()
+        .map(|(index, (ns, f))| f.build(index as u32, ns).map_err(content))
+        .collect()
+}
+
+#[derive(Default)]
+struct PartialFrame {
+    cloud: Option<fm::PointCloud>,
+    image: Option<fm::RawImage>,
+    label: Option<fm::RawImage>,
+    depth: Option<fm::RawImage>,
+    calib: Option<fm::CameraCalibration>,
+    tf: Option<fm::FrameTransforms>,
+    pose: Option<fm::PoseInFrame>,
+    exact: Option<fm::PoseInFrame>,
+    grid: Option<fm::Grid>,
+}
+
+impl PartialFrame {
+    fn build(self, index: u32, ns: u64) -> Result<Frame, String> {
+        let at = format!("frame at {ns} ns");
+        let cloud = self.cloud.ok_or(format!("{at}: no /lidar/points"))?;
+        if cloud.point_stride != POINT_STRIDE || cloud.data.len() % POINT_STRIDE as usize != 0 {
+            return Err(format!(
+                "{at}: /lidar/points has stride {} and {} bytes, expected stride {POINT_STRIDE}",
+                cloud.point_stride,
+                cloud.data.len()
+            ));
+        }
+        let f32_at = |b: &[u8], o: usize| f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]);
+        let points: Vec<LidarPoint> = cloud
+            .data
+            .chunks_exact(POINT_STRIDE as usize)
+            .map(|b| LidarPoint {
+                x: f32_at(b, 0),
+                y: f32_at(b, 4),
+                z: f32_at(b, 8),
+                intensity: f32_at(b, 12),
+                range_m: f32_at(b, 16),
+                time_offset_s: f32_at(b, 20),
+                ring: u16::from_le_bytes([b[24], b[25]]),
+                column: u16::from_le_bytes([b[26], b[27]]),
+                instance_id: u32::from_le_bytes([b[28], b[29], b[30], b[31]]),
+                class: b[32],
+            })
+            .collect();
+        let beams = points.iter().map(|p| p.ring as usize + 1).max().unwrap_or(0);
+        let columns = if beams > 0 { points.len() / beams } else { 0 };
+        let image = self.image.ok_or(format!("{at}: no /camera/image"))?;
+        let label = self.label.ok_or(format!("{at}: no /camera/label"))?;
+        let (w, h) = (image.width, image.height);
+        if image.data.len() != (w * h * 3) as usize || label.data.len() != (w * h) as usize {
+            return Err(format!("{at}: image sizes do not match {w} x {h}"));
+        }
+        let depth_m = self
+            .depth
+            .map(|d| {
+                d.data
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let calib = self.calib.ok_or(format!("{at}: no /camera/calibration"))?;
+        if calib.k.len() != 9 {
+            return Err(format!(
+                "{at}: /camera/calibration has {} values in K, expected 9",
+                calib.k.len()
+            ));
+        }
+        let tf = self.tf.ok_or(format!("{at}: no /tf"))?;
+        let lidar_from_optical = tf
+            .transforms
+            .iter()
+            .find(|t| t.parent_frame_id == "lidar" && t.child_frame_id == "camera")
+            .map(|t| {
+                our_pose(&fm::Pose {
+                    position: t.translation,
+                    orientation: t.rotation,
+                })
+            })
+            .ok_or(format!("{at}: /tf has no lidar -> camera"))?;
+        let camera = CameraModel {
+            width_px: calib.width,
+            height_px: calib.height,
+            fx_px: calib.k[0] as f32,
+            fy_px: calib.k[4] as f32,
+            cx_px: calib.k[2] as f32,
+            cy_px: calib.k[5] as f32,
+            lidar_from_optical,
+        };
+        let pose = self.pose.and_then(|p| p.pose).ok_or(format!("{at}: no /pose"))?;
+        let bev_truth = match self.grid {
+            Some(g) => {
+                let rows = g.column_count as usize;
+                let cols = if rows > 0 { g.data.len() / rows } else { 0 };
+                let cell = g.cell_size.map_or(0.0, |c| c.x as f32);
+                let origin = g.pose.map(|p| our_pose(&p).translation).unwrap_or(Vector::ZERO);
+                let grid = BevGrid {
+                    x_min_m: origin.x,
+                    x_max_m: origin.x + rows as f32 * cell,
+                    y_min_m: origin.y,
+                    y_max_m: origin.y + cols as f32 * cell,
+                    cell_size_m: cell,
+                };
+                let mut labels = vec![0u8; rows * cols];
+                for r in 0..rows {
+                    for c in 0..cols {
+                        labels[r * cols + c] = g.data[c * rows + r];
+                    }
+                }
+                Some(BevTruth { grid, labels })
+            }
+            None => None,
+        };
+        Ok(Frame {
+            index,
+            stamp_s: ns as f64 * 1e-9,
+            world_from_lidar: our_pose(&pose),
+            exact_world_from_lidar: self.exact.and_then(|p| p.pose).map(|p| our_pose(&p)),
+            scan: Scan {
+                beams,
+                columns,
+                stamp_s: ns as f64 * 1e-9,
+                points,
+            },
+            image: CameraFrame {
+                width: w,
+                height: h,
+                rgb: image.data.to_vec(),
+                label: label.data.to_vec(),
+                depth_m,
+            },
+            camera,
+            bev_truth,
+        })
+    }
+}

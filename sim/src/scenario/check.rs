@@ -1,0 +1,412 @@
+//! Loading and checking scenario files: parse into [`ScenarioSpec`], then validate into a
+//! [`Scenario`]. Every error names the file, the field and the value.
+
+use std::path::Path;
+
+use crate::scenario::spec::*;
+
+/// The embedded default scenario (`scenarios/default.toml`), compiled in so the harness runs
+/// from any directory.
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../../scenarios/default.toml");
+
+/// The tiny scenario used by tests (`scenarios/ci.toml`), compiled in for the same reason.
+pub const CI_SCENARIO_TOML: &str = include_str!("../../../scenarios/ci.toml");
+
+/// Why a scenario could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("cannot read scenario file {file}: {source}")]
+    Read {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: field `{field}`: {message}")]
+    Parse {
+        file: String,
+        field: String,
+        message: String,
+    },
+    #[error("{file}: field `{field}` = {value}: {reason}")]
+    Invalid {
+        file: String,
+        field: String,
+        value: String,
+        reason: String,
+    },
+}
+
+/// A checked scenario: every value is in range and consistent.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    /// Name for run folders (the `name` field, or the file stem).
+    pub name: String,
+    /// Where it came from: a path, or `<embedded default>`.
+    pub origin: String,
+    /// The checked specification (its `name` is resolved).
+    pub spec: ScenarioSpec,
+}
+
+impl Scenario {
+    /// Reads and checks a scenario file.
+    pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            file: file.clone(),
+            source,
+        })?;
+        let stem = path
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        Self::from_toml_str(&text, &file, &stem)
+    }
+
+    /// The embedded default scenario.
+    pub fn embedded_default() -> Scenario {
+        Self::from_toml_str(DEFAULT_SCENARIO_TOML, "<embedded scenarios/default.toml>", "default")
+            .expect("the embedded default scenario is valid (tested)")
+    }
+
+    /// The embedded CI scenario.
+    pub fn embedded_ci() -> Scenario {
+        Self::from_toml_str(CI_SCENARIO_TOML, "<embedded scenarios/ci.toml>", "ci")
+            .expect("the embedded CI scenario is valid (tested)")
+    }
+
+    /// Parses and checks scenario text; `origin` names it in errors, `default_name` is used
+    /// when the file has no `name`.
+    pub fn from_toml_str(text: &str, origin: &str, default_name: &str) -> Result<Scenario, ScenarioError> {
+        let parse_error = |field: String, message: String| ScenarioError::Parse {
+            file: origin.to_string(),
+            field,
+            message,
+        };
+        let deserializer =
+            toml::Deserializer::parse(text).map_err(|e| parse_error("<document>".into(), e.to_string()))?;
+        let spec: ScenarioSpec = serde_path_to_error::deserialize(deserializer).map_err(|e| {
+            let field = e.path().to_string();
+            parse_error(field, e.into_inner().to_string().trim_end().to_string())
+        })?;
+        Self::from_spec(spec, origin, default_name)
+    }
+
+    /// Checks a parsed specification.
+    pub fn from_spec(mut spec: ScenarioSpec, origin: &str, default_name: &str) -> Result<Scenario, ScenarioError> {
+        let mut check = Checker {
+            file: origin,
+            errors: Vec::new(),
+        };
+        check.spec(&spec);
+        if let Some(first) = check.errors.into_iter().next() {
+            return Err(first);
+        }
+        let name = spec.name.clone().unwrap_or_else(|| default_name.to_string());
+        spec.name = Some(name.clone());
+        Ok(Scenario {
+            name,
+            origin: origin.to_string(),
+            spec,
+        })
+    }
+
+    /// Serialises the resolved specification as TOML (stored beside every run's results).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(&self.spec).expect("a checked scenario serialises")
+    }
+}
+
+struct Checker<'a> {
+    file: &'a str,
+    errors: Vec<ScenarioError>,
+}
+
+impl Checker<'_> {
+    fn fail(&mut self, field: &str, value: impl std::fmt::Debug, reason: impl Into<String>) {
+        self.errors.push(ScenarioError::Invalid {
+            file: self.file.to_string(),
+            field: field.to_string(),
+            value: format!("{value:?}"),
+            reason: reason.into(),
+        });
+    }
+
+    fn range(&mut self, field: &str, value: f32, lo: f32, hi: f32) {
+        if !(value.is_finite() && value >= lo && value <= hi) {
+            self.fail(field, value, format!("must be in [{lo}, {hi}]"));
+        }
+    }
+
+    fn range_u(&mut self, field: &str, value: u32, lo: u32, hi: u32) {
+        if !(lo..=hi).contains(&value) {
+            self.fail(field, value, format!("must be in [{lo}, {hi}]"));
+        }
+    }
+
+    fn pair(&mut self, field: &str, value: [f32; 2], lo: f32, hi: f32) {
+        self.range(&format!("{field}[0]"), value[0], lo, hi);
+        self.range(&format!("{field}[1]"), value[1], lo, hi);
+        if value[0] > value[1] {
+            self.fail(
+                field,
+                value,
+                "the first (smallest) must not exceed the second (largest)",
+            );
+        }
+    }
+
+    fn spec(&mut self, s: &ScenarioSpec) {
+        if let Some(name) = &s.name {
+            let ok = !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+            if !ok {
+                self.fail(
+                    "name",
+                    name,
+                    "must be non-empty ASCII letters, digits, '-' or '_' (it names a folder)",
+                );
+            }
+        }
+        self.world(&s.world);
+        self.drive(&s.drive);
+        self.lidar(&s.sensors.lidar);
+        self.camera(&s.sensors.camera);
+        self.range_u("split.train_sequences", s.split.train_sequences, 1, 64);
+        self.range_u("split.eval_sequences", s.split.eval_sequences, 1, 16);
+    }
+
+    fn world(&mut self, w: &WorldSpec) {
+        self.range("world.size_x_m", w.size_x_m, 10.0, 2000.0);
+        self.range("world.size_y_m", w.size_y_m, 10.0, 2000.0);
+        self.range("world.cell_size_m", w.cell_size_m, 0.02, 1.0);
+        let cells = (w.size_x_m / w.cell_size_m) as f64 * (w.size_y_m / w.cell_size_m) as f64;
+        if cells > 1.0e8 {
+            self.fail(
+                "world.cell_size_m",
+                w.cell_size_m,
+                format!("gives {cells:.0} cells; at most 1e8 fit in memory"),
+            );
+        }
+        let r = &w.relief;
+        self.range("world.relief.amplitude_m", r.amplitude_m, 0.0, 50.0);
+        self.range("world.relief.wavelength_m", r.wavelength_m, 5.0, 5000.0);
+        self.range_u("world.relief.octaves", r.octaves, 1, 10);
+        self.range("world.relief.persistence", r.persistence, 0.0, 0.999);
+        let m = &r.micro;
+        for (field, v) in [
+            ("road_m", m.road_m),
+            ("grass_m", m.grass_m),
+            ("dirt_m", m.dirt_m),
+            ("rubble_m", m.rubble_m),
+            ("void_m", m.void_m),
+        ] {
+            self.range(&format!("world.relief.micro.{field}"), v, 0.0, 1.0);
+        }
+        let c = &w.coverage;
+        for (field, v) in [
+            ("dirt", c.dirt),
+            ("rubble", c.rubble),
+            ("puddle", c.puddle),
+            ("void", c.void),
+        ] {
+            self.range(&format!("world.coverage.{field}"), v, 0.0, 1.0);
+        }
+        let sum = c.dirt + c.rubble + c.puddle + c.void;
+        if sum > 0.9 {
+            self.fail(
+                "world.coverage",
+                sum,
+                "dirt + rubble + puddle + void must not exceed 0.9",
+            );
+        }
+        let rd = &w.roads;
+        self.range_u("world.roads.loops", rd.loops, 0, 4);
+        self.range_u("world.roads.branches", rd.branches, 0, 8);
+        self.range("world.roads.loop_radius_frac", rd.loop_radius_frac, 0.1, 0.45);
+        self.range("world.roads.wiggle", rd.wiggle, 0.0, 0.5);
+        self.range("world.roads.width_m", rd.width_m, 1.0, 20.0);
+        self.range("world.roads.shoulder_m", rd.shoulder_m, 0.0, 10.0);
+        self.range("world.roads.max_grade", rd.max_grade, 0.01, 0.5);
+        if rd.branches > 0 && rd.loops == 0 {
+            self.fail(
+                "world.roads.branches",
+                rd.branches,
+                "branches start from a loop: set world.roads.loops >= 1",
+            );
+        }
+        let v = &w.vegetation;
+        self.range(
+            "world.vegetation.tree_density_per_ha",
+            v.tree_density_per_ha,
+            0.0,
+            2000.0,
+        );
+        self.range(
+            "world.vegetation.bush_density_per_ha",
+            v.bush_density_per_ha,
+            0.0,
+            5000.0,
+        );
+        self.range("world.vegetation.clustering", v.clustering, 0.0, 1.0);
+        self.pair("world.vegetation.tree_height_m", v.tree_height_m, 1.0, 60.0);
+        self.pair("world.vegetation.bush_height_m", v.bush_height_m, 0.2, 5.0);
+        self.range("world.vegetation.road_clearance_m", v.road_clearance_m, 0.0, 50.0);
+        let o = &w.objects;
+        self.range("world.objects.rock_density_per_ha", o.rock_density_per_ha, 0.0, 2000.0);
+        self.range("world.objects.log_density_per_ha", o.log_density_per_ha, 0.0, 500.0);
+        self.range_u("world.objects.poles", o.poles, 0, 1000);
+        self.range_u("world.objects.fences", o.fences, 0, 200);
+        self.range_u("world.objects.buildings", o.buildings, 0, 100);
+        let a = &w.actors;
+        self.range_u("world.actors.people", a.people, 0, 200);
+        self.range_u("world.actors.vehicles", a.vehicles, 0, 50);
+        self.range("world.actors.person_speed_mps", a.person_speed_mps, 0.1, 5.0);
+        self.range("world.actors.vehicle_speed_mps", a.vehicle_speed_mps, 0.5, 30.0);
+        if a.vehicles > 0 && rd.loops == 0 {
+            self.fail(
+                "world.actors.vehicles",
+                a.vehicles,
+                "vehicles drive the road loops: set world.roads.loops >= 1",
+            );
+        }
+    }
+
+    fn drive(&mut self, d: &DriveSpec) {
+        self.range("drive.speed_mps", d.speed_mps, 0.5, 30.0);
+        self.range("drive.frame_rate_hz", d.frame_rate_hz, 1.0, 50.0);
+        self.range_u("drive.frames", d.frames, 1, 100_000);
+        self.range("drive.physics_rate_hz", d.physics_rate_hz, 50.0, 2000.0);
+        self.range("drive.pose_drift_m_per_m", d.pose_drift_m_per_m, 0.0, 0.1);
+        self.range("drive.yaw_drift_deg_per_m", d.yaw_drift_deg_per_m, 0.0, 1.0);
+        if d.physics_rate_hz < d.frame_rate_hz {
+            self.fail(
+                "drive.physics_rate_hz",
+                d.physics_rate_hz,
+                "must be at least drive.frame_rate_hz",
+            );
+        }
+    }
+
+    fn lidar(&mut self, l: &LidarSpec) {
+        if let Some(b) = l.beams {
+            self.range_u("sensors.lidar.beams", b, 1, 256);
+        }
+        if let Some(c) = l.columns {
+            self.range_u("sensors.lidar.columns", c, 16, 8192);
+        }
+        if let Some(e) = l.elevation_max_deg {
+            self.range("sensors.lidar.elevation_max_deg", e, -90.0, 90.0);
+        }
+        if let Some(e) = l.elevation_min_deg {
+            self.range("sensors.lidar.elevation_min_deg", e, -90.0, 90.0);
+        }
+        if let (Some(hi), Some(lo)) = (l.elevation_max_deg, l.elevation_min_deg)
+            && lo >= hi
+        {
+            self.fail(
+                "sensors.lidar.elevation_min_deg",
+                lo,
+                format!("must be below elevation_max_deg ({hi})"),
+            );
+        }
+        self.range("sensors.lidar.max_range_m", l.max_range_m, 1.0, 500.0);
+        self.range("sensors.lidar.range_noise_std_m", l.range_noise_std_m, 0.0, 1.0);
+        self.range(
+            "sensors.lidar.dropout_zero_intensity",
+            l.dropout_zero_intensity,
+            0.0,
+            1.0,
+        );
+        self.range(
+            "sensors.lidar.dropout_intensity_limit",
+            l.dropout_intensity_limit,
+            1e-3,
+            1.0,
+        );
+        self.range("sensors.lidar.dropout_general", l.dropout_general, 0.0, 1.0);
+        for (i, v) in l.mount_xyz_m.iter().enumerate() {
+            self.range(&format!("sensors.lidar.mount_xyz_m[{i}]"), *v, -10.0, 10.0);
+        }
+    }
+
+    fn camera(&mut self, c: &CameraSpec) {
+        self.range_u("sensors.camera.width_px", c.width_px, 16, 4096);
+        self.range_u("sensors.camera.height_px", c.height_px, 16, 4096);
+        for (field, v) in [("fx_px", c.fx_px), ("fy_px", c.fy_px)] {
+            if let Some(v) = v {
+                self.range(&format!("sensors.camera.{field}"), v, 1.0, 1.0e5);
+            }
+        }
+        if let Some(v) = c.cx_px {
+            self.range("sensors.camera.cx_px", v, 0.0, c.width_px as f32);
+        }
+        if let Some(v) = c.cy_px {
+            self.range("sensors.camera.cy_px", v, 0.0, c.height_px as f32);
+        }
+        for (i, v) in c.lidar_from_camera_xyz_m.iter().enumerate() {
+            self.range(&format!("sensors.camera.lidar_from_camera_xyz_m[{i}]"), *v, -10.0, 10.0);
+        }
+        for (i, v) in c.lidar_from_camera_rpy_deg.iter().enumerate() {
+            self.range(
+                &format!("sensors.camera.lidar_from_camera_rpy_deg[{i}]"),
+                *v,
+                -180.0,
+                180.0,
+            );
+        }
+        self.range("sensors.camera.sun_elevation_deg", c.sun_elevation_deg, 0.0, 90.0);
+        self.range("sensors.camera.sun_azimuth_deg", c.sun_azimuth_deg, -360.0, 360.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_file_gives_defaults() {
+        let s = Scenario::from_toml_str("", "x.toml", "x").expect("empty is valid");
+        assert_eq!(s.name, "x");
+        assert_eq!(s.spec.world, WorldSpec::default());
+    }
+
+    #[test]
+    fn unknown_field_names_file_and_field() {
+        let e = Scenario::from_toml_str("[world.vegetation]\ntree_densty_per_ha = 3\n", "a.toml", "a")
+            .expect_err("typo must fail");
+        let msg = e.to_string();
+        assert!(msg.contains("a.toml"), "{msg}");
+        assert!(msg.contains("world.vegetation"), "{msg}");
+        assert!(msg.contains("tree_densty_per_ha"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_names_field_and_value() {
+        let e = Scenario::from_toml_str("[world.coverage]\ndirt = 1.5\n", "b.toml", "b").expect_err("range");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("b.toml") && msg.contains("world.coverage.dirt") && msg.contains("1.5"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn wrong_type_names_field() {
+        let e = Scenario::from_toml_str("[drive]\nframes = \"many\"\n", "c.toml", "c").expect_err("type");
+        let msg = e.to_string();
+        assert!(msg.contains("c.toml") && msg.contains("drive.frames"), "{msg}");
+    }
+
+    #[test]
+    fn missing_file_names_the_path() {
+        let e = Scenario::load(Path::new("/nonexistent/nowhere.toml")).expect_err("missing");
+        assert!(e.to_string().contains("/nonexistent/nowhere.toml"), "{e}");
+    }
+
+    #[test]
+    fn embedded_scenarios_are_valid_and_round_trip() {
+        for s in [Scenario::embedded_default(), Scenario::embedded_ci()] {
+            let again = Scenario::from_toml_str(&s.to_toml(), "again", "again").expect("round trip");
+            assert_eq!(again.spec, s.spec);
+        }
+    }
+}

@@ -1,0 +1,7 @@
+//! Scenario files: the plain serde specification ([`spec`]) and its checked form ([`check`]).
+
+pub mod check;
+pub mod spec;
+
+pub use check::{Scenario, ScenarioError};
+pub use spec::*;

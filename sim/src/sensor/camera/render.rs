@@ -1,0 +1,635 @@
+//! The camera renderer: wgpu, offscreen, no window. One pass writes RGB, the exact label image
+//! and metric depth. On a machine without a GPU it runs on Mesa's software drivers (Vulkan
+//! llvmpipe from Debian's `mesa-vulkan-drivers`, or GL through EGL).
+
+use parry3d::math::{Mat3, Pose, Vector};
+use wgpu::util::DeviceExt;
+
+use crate::sensor::camera::mesh::{
+    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles,
+    terrain_vertices,
+};
+use crate::sensor::camera::model::CameraModel;
+use crate::world::generate::World;
+
+/// Near and far clip planes, metres.
+const NEAR_M: f32 = 0.1;
+const FAR_M: f32 = 1000.0;
+/// Geometry farther than this is not drawn (fog has hidden it), metres.
+const DRAW_DISTANCE_M: f32 = 400.0;
+
+/// Why the camera could not render.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraError {
+    #[error(
+        "no graphics adapter found (wgpu tried Vulkan and GL). On a machine without a GPU install Mesa's \
+         software drivers: `apt-get install mesa-vulkan-drivers` (Vulkan llvmpipe) or `libegl1 libegl-mesa0 libgl1-mesa-dri` (GL)"
+    )]
+    NoAdapter,
+    #[error("cannot open the graphics device {adapter}: {message}")]
+    Device { adapter: String, message: String },
+    #[error("the world's ground grid is {nx} x {ny} samples; the adapter's textures are limited to {limit}")]
+    WorldTooLarge { nx: usize, ny: usize, limit: u32 },
+    #[error("reading the rendered images back failed: {0}")]
+    Readback(String),
+}
+
+/// One rendered frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CameraFrame {
+    pub width: u32,
+    pub height: u32,
+    /// RGB8, row-major, top row first.
+    pub rgb: Vec<u8>,
+    /// Exact class index per pixel (void for the sky).
+    pub label: Vec<u8>,
+    /// Depth along the optical axis per pixel, metres (0 for the sky).
+    pub depth_m: Vec<f32>,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FrameUniform {
+    view_proj: [[f32; 4]; 4],
+    camera_from_world: [[f32; 4]; 4],
+    world_from_camera_rot: [[f32; 4]; 4],
+    camera_pos: [f32; 4],
+    sun_dir: [f32; 4],
+    intrinsics: [f32; 4],
+    grid: [f32; 4],
+    grid2: [f32; 4],
+}
+
+struct Target {
+    texture: wgpu::Texture,
+    view: wgpu::TextureView,
+    readback: wgpu::Buffer,
+    bytes_per_pixel: u32,
+    padded_row: u32,
+}
+
+/// A renderer bound to one world and one camera model.
+pub struct CameraRenderer {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    adapter_name: String,
+    model: CameraModel,
+    sun_dir: Vector,
+    pipeline: wgpu::RenderPipeline,
+    sky_pipeline: wgpu::RenderPipeline,
+    bind_group: wgpu::BindGroup,
+    uniform: wgpu::Buffer,
+    static_buffer: Option<wgpu::Buffer>,
+    tiles: Vec<Tile>,
+    dynamic_buffer: wgpu::Buffer,
+    dynamic_capacity: usize,
+    index_buffer: wgpu::Buffer,
+    index_capacity: usize,
+    color: Target,
+    label: Target,
+    depth_out: Target,
+    depth: wgpu::TextureView,
+    scratch: Vec<Vertex>,
+    scratch_indices: Vec<u32>,
+    stats: RenderStats,
+}
+
+/// What the last frame drew, for reports.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RenderStats {
+    /// Triangles of terrain and actors built for this frame.
+    pub dynamic_triangles: usize,
+    /// Triangles of static objects in the tiles drawn.
+    pub static_triangles: usize,
+    /// Time spent building the frame's meshes on the CPU, milliseconds.
+    pub mesh_ms: f64,
+}
+
+fn matmul(a: &[[f32; 4]; 4], b: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
+    let mut m = [[0.0f32; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            m[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    m
+}
+
+fn transpose(a: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
+    let mut m = [[0.0f32; 4]; 4];
+    for i in 0..4 {
+        for j in 0..4 {
+            m[j][i] = a[i][j];
+        }
+    }
+    m
+}
+
+/// A pose as a row-major 4x4 matrix.
+fn pose_rows(p: &Pose) -> [[f32; 4]; 4] {
+    let r = Mat3::from_quat(p.rotation);
+    let t = p.translation;
+    [
+        [r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x],
+        [r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y],
+        [r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+impl CameraRenderer {
+    /// Opens a graphics device and uploads the world's static geometry.
+    /// `sun_elevation_deg` and `sun_azimuth_deg` place the sun.
+    pub fn new(
+        world: &World,
+        model: &CameraModel,
+        sun_elevation_deg: f32,
+        sun_azimuth_deg: f32,
+    ) -> Result<CameraRenderer, CameraError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+            power_preference: wgpu::PowerPreference::HighPerformance,
+            ..Default::default()
+        }))
+        .map_err(|_| CameraError::NoAdapter)?;
+        let info = adapter.get_info();
+        let adapter_name = format!("{} ({:?})", info.name, info.backend);
+        let limits = adapter.limits();
+        let g = &world.grid;
+        if g.nx as u32 > limits.max_texture_dimension_2d || g.ny as u32 > limits.max_texture_dimension_2d {
+            return Err(CameraError::WorldTooLarge {
+                nx: g.nx,
+                ny: g.ny,
+                limit: limits.max_texture_dimension_2d,
+            });
+        }
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("ufo-bench camera"),
+            required_features: wgpu::Features::empty(),
+            required_limits: limits,
+            ..Default::default()
+        }))
+        .map_err(|e| CameraError::Device {
+            adapter: adapter_name.clone(),
+            message: e.to_string(),
+        })?;
+
+        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some("camera.wgsl"),
+            source: wgpu::ShaderSource::Wgsl(include_str!("camera.wgsl").into()),
+        });
+        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("frame"),
+            size: std::mem::size_of::<FrameUniform>() as u64,
+            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        });
+        let ground: Vec<u8> = world.ground.iter().map(|c| c.index()).collect();
+        let class_texture = device.create_texture_with_data(
+            &queue,
+            &wgpu::TextureDescriptor {
+                label: Some("ground classes"),
+                size: wgpu::Extent3d {
+                    width: g.nx as u32,
+                    height: g.ny as u32,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::R8Uint,
+                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+                view_formats: &[],
+            },
+            wgpu::util::TextureDataOrder::LayerMajor,
+            &ground,
+        );
+        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+            label: Some("frame layout"),
+            entries: &[
+                wgpu::BindGroupLayoutEntry {
+                    binding: 0,
+                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: wgpu::BufferBindingType::Uniform,
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                },
+                wgpu::BindGroupLayoutEntry {
+                    binding: 1,
+                    visibility: wgpu::ShaderStages::FRAGMENT,
+                    ty: wgpu::BindingType::Texture {
+                        sample_type: wgpu::TextureSampleType::Uint,
+                        view_dimension: wgpu::TextureViewDimension::D2,
+                        multisampled: false,
+                    },
+                    count: None,
+                },
+            ],
+        });
+        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some("frame"),
+            layout: &layout,
+            entries: &[
+                wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: uniform.as_entire_binding(),
+                },
+                wgpu::BindGroupEntry {
+                    binding: 1,
+                    resource: wgpu::BindingResource::TextureView(&class_texture.create_view(&Default::default())),
+                },
+            ],
+        });
+        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+            label: Some("camera"),
+            bind_group_layouts: &[Some(&layout)],
+            immediate_size: 0,
+        });
+        let targets = [
+            Some(wgpu::ColorTargetState {
+                format: wgpu::TextureFormat::Rgba8Unorm,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            }),
+            Some(wgpu::ColorTargetState {
+                format: wgpu::TextureFormat::R8Uint,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            }),
+            Some(wgpu::ColorTargetState {
+                format: wgpu::TextureFormat::R32Uint,
+                blend: None,
+                write_mask: wgpu::ColorWrites::ALL,
+            }),
+        ];
+        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Uint32];
+        let make = |vs: &str,
+                    fs: &str,
+                    buffers: &[Option<wgpu::VertexBufferLayout>],
+                    depth_write: bool,
+                    compare: wgpu::CompareFunction| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some(vs),
+                layout: Some(&pipeline_layout),
+                vertex: wgpu::VertexState {
+                    module: &shader,
+                    entry_point: Some(vs),
+                    compilation_options: Default::default(),
+                    buffers,
+                },
+                primitive: wgpu::PrimitiveState {
+                    cull_mode: None,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: wgpu::TextureFormat::Depth32Float,
+                    depth_write_enabled: Some(depth_write),
+                    depth_compare: Some(compare),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: Default::default(),
+                fragment: Some(wgpu::FragmentState {
+                    module: &shader,
+                    entry_point: Some(fs),
+                    compilation_options: Default::default(),
+                    targets: &targets,
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        let vertex_layout = wgpu::VertexBufferLayout {
+            array_stride: std::mem::size_of::<Vertex>() as u64,
+            step_mode: wgpu::VertexStepMode::Vertex,
+            attributes: &attributes,
+        };
+        let pipeline = make(
+            "vs_main",
+            "fs_main",
+            &[Some(vertex_layout)],
+            true,
+            wgpu::CompareFunction::Less,
+        );
+        let sky_pipeline = make("vs_sky", "fs_sky", &[], false, wgpu::CompareFunction::LessEqual);
+
+        let (static_vertices, tiles) = static_tiles(world);
+        let static_buffer = (!static_vertices.is_empty()).then(|| {
+            device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("static objects"),
+                contents: bytemuck::cast_slice(&static_vertices),
+                usage: wgpu::BufferUsages::VERTEX,
+            })
+        });
+        let dynamic_capacity = 1 << 20;
+        let dynamic_buffer = Self::vertex_buffer(&device, dynamic_capacity);
+        let index_capacity = 1 << 21;
+        let index_buffer = Self::index_buffer(&device, index_capacity);
+        let (w, h) = (model.width_px, model.height_px);
+        let target = |format, bpp: u32, label: &str| {
+            let texture = device.create_texture(&wgpu::TextureDescriptor {
+                label: Some(label),
+                size: wgpu::Extent3d {
+                    width: w,
+                    height: h,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+                view_formats: &[],
+            });
+            let padded_row =
+                (w * bpp).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+            let readback = device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size: (padded_row * h) as u64,
+                usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+                mapped_at_creation: false,
+            });
+            let view = texture.create_view(&Default::default());
+            Target {
+                texture,
+                view,
+                readback,
+                bytes_per_pixel: bpp,
+                padded_row,
+            }
+        };
+        let color = target(wgpu::TextureFormat::Rgba8Unorm, 4, "rgb");
+        let label = target(wgpu::TextureFormat::R8Uint, 1, "label");
+        let depth_out = target(wgpu::TextureFormat::R32Uint, 4, "depth");
+        let depth = device
+            .create_texture(&wgpu::TextureDescriptor {
+                label: Some("z-buffer"),
+                size: wgpu::Extent3d {
+                    width: w,
+                    height: h,
+                    depth_or_array_layers: 1,
+                },
+                mip_level_count: 1,
+                sample_count: 1,
+                dimension: wgpu::TextureDimension::D2,
+                format: wgpu::TextureFormat::Depth32Float,
+                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
+                view_formats: &[],
+            })
+            .create_view(&Default::default());
+        let (el, az) = (sun_elevation_deg.to_radians(), sun_azimuth_deg.to_radians());
+        Ok(CameraRenderer {
+            device,
+            queue,
+            adapter_name,
+            model: model.clone(),
+            sun_dir: Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            pipeline,
+            sky_pipeline,
+            bind_group,
+            uniform,
+            static_buffer,
+            tiles,
+            dynamic_buffer,
+            dynamic_capacity,
+            index_buffer,
+            index_capacity,
+            color,
+            label,
+            depth_out,
+            depth,
+            scratch: Vec::new(),
+            scratch_indices: Vec::new(),
+            stats: RenderStats::default(),
+        })
+    }
+
+    fn vertex_buffer(device: &wgpu::Device, vertices: usize) -> wgpu::Buffer {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("terrain and actors"),
+            size: (vertices * std::mem::size_of::<Vertex>()) as u64,
+            usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    fn index_buffer(device: &wgpu::Device, indices: usize) -> wgpu::Buffer {
+        device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("terrain and actor indices"),
+            size: (indices * 4) as u64,
+            usage: wgpu::BufferUsages::INDEX | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// The adapter in use, e.g. `llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan)`.
+    pub fn adapter_name(&self) -> &str {
+        &self.adapter_name
+    }
+
+    /// What the last frame drew.
+    pub fn stats(&self) -> RenderStats {
+        self.stats
+    }
+
+    /// Renders the view of a LiDAR at `world_from_lidar` at time `t_secs` (actors move).
+    pub fn render(&mut self, world: &World, world_from_lidar: &Pose, t_secs: f64) -> Result<CameraFrame, CameraError> {
+        let m = &self.model;
+        let (w, h) = (m.width_px, m.height_px);
+        let world_from_camera = *world_from_lidar * m.lidar_from_optical;
+        let camera_from_world = pose_rows(&world_from_camera.inverse());
+        let (a, b) = (FAR_M / (FAR_M - NEAR_M), -FAR_M * NEAR_M / (FAR_M - NEAR_M));
+        let proj = [
+            [2.0 * m.fx_px / w as f32, 0.0, 2.0 * m.cx_px / w as f32 - 1.0, 0.0],
+            [0.0, -2.0 * m.fy_px / h as f32, 1.0 - 2.0 * m.cy_px / h as f32, 0.0],
+            [0.0, 0.0, a, b],
+            [0.0, 0.0, 1.0, 0.0],
+        ];
+        let view_proj = transpose(&matmul(&proj, &camera_from_world));
+        let mut rot = pose_rows(&world_from_camera);
+        rot[0][3] = 0.0;
+        rot[1][3] = 0.0;
+        rot[2][3] = 0.0;
+        let g = &world.grid;
+        let cam = world_from_camera.translation;
+        let uniform = FrameUniform {
+            view_proj,
+            camera_from_world: transpose(&camera_from_world),
+            world_from_camera_rot: transpose(&rot),
+            camera_pos: [cam.x, cam.y, cam.z, 1.0],
+            sun_dir: [self.sun_dir.x, self.sun_dir.y, self.sun_dir.z, 0.0],
+            intrinsics: [m.fx_px, m.fy_px, m.cx_px, m.cy_px],
+            grid: [g.origin_m[0], g.origin_m[1], g.cell_size_m, g.nx as f32],
+            grid2: [g.ny as f32, w as f32, h as f32, 0.0],
+        };
+        self.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
+
+        // Terrain around the camera and the actors at this time.
+        let planes = frustum_planes(&view_proj);
+        let mesh_start = std::time::Instant::now();
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let mut indices = std::mem::take(&mut self.scratch_indices);
+        scratch.clear();
+        indices.clear();
+        terrain_vertices(
+            world,
+            cam,
+            &planes,
+            m.fx_px,
+            DRAW_DISTANCE_M,
+            &mut scratch,
+            &mut indices,
+        );
+        for (k, actor) in world.actors.iter().enumerate() {
+            let first = scratch.len() as u32;
+            object_triangles(&actor.object, &world.actor_pose(k, t_secs), FINE_DETAIL, &mut scratch);
+            indices.extend(first..scratch.len() as u32);
+        }
+        if scratch.len() > self.dynamic_capacity {
+            self.dynamic_capacity = scratch.len().next_power_of_two();
+            self.dynamic_buffer = Self::vertex_buffer(&self.device, self.dynamic_capacity);
+        }
+        if indices.len() > self.index_capacity {
+            self.index_capacity = indices.len().next_power_of_two();
+            self.index_buffer = Self::index_buffer(&self.device, self.index_capacity);
+        }
+        self.queue
+            .write_buffer(&self.dynamic_buffer, 0, bytemuck::cast_slice(&scratch));
+        self.queue
+            .write_buffer(&self.index_buffer, 0, bytemuck::cast_slice(&indices));
+        let dynamic_count = indices.len() as u32;
+        self.stats = RenderStats {
+            dynamic_triangles: indices.len() / 3,
+            static_triangles: 0,
+            mesh_ms: mesh_start.elapsed().as_secs_f64() * 1e3,
+        };
+        self.scratch = scratch;
+        self.scratch_indices = indices;
+
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
+        {
+            fn attach(t: &Target) -> Option<wgpu::RenderPassColorAttachment<'_>> {
+                Some(wgpu::RenderPassColorAttachment {
+                    view: &t.view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                        store: wgpu::StoreOp::Store,
+                    },
+                })
+            }
+            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("camera"),
+                color_attachments: &[attach(&self.color), attach(&self.label), attach(&self.depth_out)],
+                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                    view: &self.depth,
+                    depth_ops: Some(wgpu::Operations {
+                        load: wgpu::LoadOp::Clear(1.0),
+                        store: wgpu::StoreOp::Discard,
+                    }),
+                    stencil_ops: None,
+                }),
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+            pass.set_bind_group(0, &self.bind_group, &[]);
+            pass.set_pipeline(&self.pipeline);
+            // Front to back, so that the depth test rejects hidden fragments before shading
+            // (llvmpipe shades on the CPU): near object tiles, then terrain and actors (built
+            // near to far), then the sky where nothing was drawn.
+            if let Some(buffer) = &self.static_buffer {
+                let mut visible: Vec<(f32, &Tile)> = self
+                    .tiles
+                    .iter()
+                    .filter_map(|tile| {
+                        let dx = cam.x - cam.x.clamp(tile.min[0], tile.max[0]);
+                        let dy = cam.y - cam.y.clamp(tile.min[1], tile.max[1]);
+                        let d = dx.hypot(dy);
+                        (d <= DRAW_DISTANCE_M && box_visible(&planes, tile.min, tile.max)).then_some((d, tile))
+                    })
+                    .collect();
+                visible.sort_by(|a, b| a.0.total_cmp(&b.0));
+                pass.set_vertex_buffer(0, buffer.slice(..));
+                for (d, tile) in visible {
+                    let (first, count) = if d < COARSE_FROM_M { tile.fine } else { tile.coarse };
+                    pass.draw(first..first + count, 0..1);
+                    self.stats.static_triangles += count as usize / 3;
+                }
+            }
+            if dynamic_count > 0 {
+                pass.set_vertex_buffer(0, self.dynamic_buffer.slice(..));
+                pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
+                pass.draw_indexed(0..dynamic_count, 0, 0..1);
+            }
+            pass.set_pipeline(&self.sky_pipeline);
+            pass.draw(0..3, 0..1);
+        }
+        for t in [&self.color, &self.label, &self.depth_out] {
+            encoder.copy_texture_to_buffer(
+                wgpu::TexelCopyTextureInfo {
+                    texture: &t.texture,
+                    mip_level: 0,
+                    origin: wgpu::Origin3d::ZERO,
+                    aspect: wgpu::TextureAspect::All,
+                },
+                wgpu::TexelCopyBufferInfo {
+                    buffer: &t.readback,
+                    layout: wgpu::TexelCopyBufferLayout {
+                        offset: 0,
+                        bytes_per_row: Some(t.padded_row),
+                        rows_per_image: Some(h),
+                    },
+                },
+                wgpu::Extent3d {
+                    width: w,
+                    height: h,
+                    depth_or_array_layers: 1,
+                },
+            );
+        }
+        self.queue.submit([encoder.finish()]);
+        for t in [&self.color, &self.label, &self.depth_out] {
+            t.readback.map_async(wgpu::MapMode::Read, .., |_| {});
+        }
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| CameraError::Readback(e.to_string()))?;
+        let read = |t: &Target| -> Result<Vec<u8>, CameraError> {
+            let view = t
+                .readback
+                .get_mapped_range(..)
+                .map_err(|e| CameraError::Readback(format!("{e:?}")))?;
+            let row = (w * t.bytes_per_pixel) as usize;
+            let mut out = Vec::with_capacity(row * h as usize);
+            for y in 0..h as usize {
+                let start = y * t.padded_row as usize;
+                out.extend_from_slice(&view[start..start + row]);
+            }
+            drop(view);
+            t.readback.unmap();
+            Ok(out)
+        };
+        let rgba = read(&self.color)?;
+        let label = read(&self.label)?;
+        let depth_bytes = read(&self.depth_out)?;
+        let rgb = rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+        let depth_m = depth_bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        Ok(CameraFrame {
+            width: w,
+            height: h,
+            rgb,
+            label,
+            depth_m,
+        })
+    }
+}

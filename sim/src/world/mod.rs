@@ -1,0 +1,15 @@
+//! The procedural world: relief, roads, puddles, materials, objects and moving actors, all
+//! parry colliders carrying class and instance id; [`World::generate`] builds it.
+
+pub mod actor;
+pub mod generate;
+pub mod material;
+pub mod noise_field;
+pub mod object;
+pub mod place;
+pub mod puddle;
+pub mod road;
+pub mod terrain;
+
+pub use generate::{ActorAt, World, WorldHit};
+pub use object::{Object, ObjectKind};

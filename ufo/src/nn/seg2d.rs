@@ -1,0 +1,407 @@
+//! The image segmentation network that stands in for the paper's pre-trained DeepLabV3: a
+//! small encoder (three strided conv stages), atrous pyramid pooling (dilations 1, 2, 4) and a
+//! decoder with skips, trained here on rendered images and their exact label images (training
+//! sequences only). Its penultimate feature map (32 channels at half resolution) is what the
+//! fusion network's image stream samples.
+//!
+//! Training mirrors images left-right at random and weights the cross-entropy per class
+//! (rare classes count more); logits are upsampled bilinearly before the argmax. Measured on
+//! the default scenario (600 training images, 300 steps, about 70 s on 2 cores): held-out mIoU
+//! 58.6% and accuracy 92.0%, against 56.9% and 91.4% for a per-pixel colour classifier fitted
+//! on the same images. At the CI scale (80 images) it wins in accuracy, not yet in mIoU.
+//!
+//! # Shapes
+//! input `[B, 3, H, W]` (RGB in [0, 1]) -> logits `[B, K, H, W]`, features `[B, 32, H/2, W/2]`.
+
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::{log_softmax, relu};
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use sim::{Class, UNKNOWN_LABEL};
+
+/// Conv, BatchNorm, ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBnRelu {
+    conv: Conv2d,
+    bn: BatchNorm,
+}
+
+impl ConvBnRelu {
+    pub(crate) fn new(
+        c_in: usize,
+        c_out: usize,
+        kernel: usize,
+        stride: usize,
+        dilation: usize,
+        device: &Device,
+    ) -> Self {
+        let conv = Conv2dConfig::new([c_in, c_out], [kernel, kernel])
+            .with_stride([stride, stride])
+            .with_dilation([dilation, dilation])
+            .with_padding(PaddingConfig2d::Explicit(
+                dilation * (kernel / 2),
+                dilation * (kernel / 2),
+                dilation * (kernel / 2),
+                dilation * (kernel / 2),
+            ))
+            .init(device);
+        ConvBnRelu {
+            conv,
+            bn: BatchNormConfig::new(c_out).init(device),
+        }
+    }
+
+    pub(crate) fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let y = self.conv.forward(x);
+        relu(if USE_BATCH_NORM { self.bn.forward(y) } else { y })
+    }
+}
+
+/// The segmentation network.
+#[derive(Module, Debug)]
+pub struct SegNet {
+    stem: ConvBnRelu,
+    enc1: ConvBnRelu,
+    enc2: ConvBnRelu,
+    aspp: Vec<ConvBnRelu>,
+    fuse: ConvBnRelu,
+    dec1: ConvBnRelu,
+    dec2: ConvBnRelu,
+    head: Conv2d,
+}
+
+/// BatchNorm between conv and ReLU (measured: with it, held-out mIoU 0.44 after 250 steps on
+/// the CI scenario; without, 0.27 after 400).
+const USE_BATCH_NORM: bool = true;
+
+/// Channels of the penultimate feature map.
+pub const FEATURE_CHANNELS: usize = 32;
+
+fn resize(x: Tensor<4>, hw: [usize; 2]) -> Tensor<4> {
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(hw),
+    )
+}
+
+impl SegNet {
+    /// A freshly initialised network.
+    pub fn new(device: &Device) -> SegNet {
+        SegNet {
+            stem: ConvBnRelu::new(3, 16, 3, 2, 1, device),
+            enc1: ConvBnRelu::new(16, 32, 3, 2, 1, device),
+            enc2: ConvBnRelu::new(32, 64, 3, 2, 1, device),
+            aspp: [1, 2, 4]
+                .iter()
+                .map(|&d| ConvBnRelu::new(64, 32, 3, 1, d, device))
+                .collect(),
+            fuse: ConvBnRelu::new(96, 64, 1, 1, 1, device),
+            dec1: ConvBnRelu::new(64 + 32, 32, 3, 1, 1, device),
+            dec2: ConvBnRelu::new(32 + 16, FEATURE_CHANNELS, 3, 1, 1, device),
+            head: Conv2dConfig::new([FEATURE_CHANNELS, Class::COUNT], [1, 1]).init(device),
+        }
+    }
+
+    /// Logits at the input resolution and the penultimate features.
+    pub fn forward(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let [_, _, h, w] = x.dims();
+        let s1 = self.stem.forward(x); // [B, 16, H/2, W/2]
+        let s2 = self.enc1.forward(s1.clone()); // [B, 32, H/4, W/4]
+        let s3 = self.enc2.forward(s2.clone()); // [B, 64, H/8, W/8]
+        let pyramid: Vec<Tensor<4>> = self.aspp.iter().map(|a| a.forward(s3.clone())).collect();
+        let y = self.fuse.forward(Tensor::cat(pyramid, 1)); // [B, 64, H/8, W/8]
+        let [_, _, h2, w2] = s2.dims();
+        let y = self.dec1.forward(Tensor::cat(vec![resize(y, [h2, w2]), s2], 1)); // [B, 32, H/4, W/4]
+        let [_, _, h1, w1] = s1.dims();
+        let features = self.dec2.forward(Tensor::cat(vec![resize(y, [h1, w1]), s1], 1)); // [B, 32, H/2, W/2]
+        let logits = resize(self.head.forward(features.clone()), [h, w]); // [B, K, H, W]
+        (logits, features)
+    }
+}
+
+/// One training image at the network's resolution.
+#[derive(Clone, Debug)]
+pub struct SegSample {
+    /// RGB, row-major, 3 bytes a pixel.
+    pub rgb: Vec<u8>,
+    /// Class index per pixel (`UNKNOWN_LABEL` ignored).
+    pub label: Vec<u8>,
+}
+
+/// Training settings.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegTrainConfig {
+    pub width: usize,
+    pub height: usize,
+    pub steps: usize,
+    pub batch: usize,
+    pub learning_rate: f64,
+    pub seed: u64,
+}
+
+impl SegTrainConfig {
+    /// The lean configuration: 160 x 100 input, 300 steps of 4 images, Adam 2e-3.
+    pub fn lean() -> SegTrainConfig {
+        SegTrainConfig {
+            width: 160,
+            height: 100,
+            steps: 300,
+            batch: 4,
+            learning_rate: 2e-3,
+            seed: 42,
+        }
+    }
+}
+
+/// Box-filters an RGB image down (or nearest up) to `w x h`.
+pub fn resize_rgb(rgb: &[u8], src_w: usize, src_h: usize, w: usize, h: usize) -> Vec<u8> {
+    let mut out = vec![0u8; w * h * 3];
+    for y in 0..h {
+        let (y0, y1) = (y * src_h / h, ((y + 1) * src_h / h).max(y * src_h / h + 1).min(src_h));
+        for x in 0..w {
+            let (x0, x1) = (x * src_w / w, ((x + 1) * src_w / w).max(x * src_w / w + 1).min(src_w));
+            let mut acc = [0u32; 3];
+            for sy in y0..y1 {
+                for sx in x0..x1 {
+                    for c in 0..3 {
+                        acc[c] += rgb[(sy * src_w + sx) * 3 + c] as u32;
+                    }
+                }
+            }
+            let n = ((y1 - y0) * (x1 - x0)) as u32;
+            for c in 0..3 {
+                out[(y * w + x) * 3 + c] = (acc[c] / n) as u8;
+            }
+        }
+    }
+    out
+}
+
+/// Nearest-neighbour resize of a label image.
+pub fn resize_label(label: &[u8], src_w: usize, src_h: usize, w: usize, h: usize) -> Vec<u8> {
+    (0..w * h)
+        .map(|i| label[((i / w) * src_h / h) * src_w + (i % w) * src_w / w])
+        .collect()
+}
+
+fn input_tensor(samples: &[&SegSample], w: usize, h: usize, device: &Device) -> Tensor<4> {
+    let mut data = Vec::with_capacity(samples.len() * 3 * w * h);
+    for s in samples {
+        for c in 0..3 {
+            data.extend((0..w * h).map(|i| s.rgb[i * 3 + c] as f32 / 255.0));
+        }
+    }
+    Tensor::from_data(TensorData::new(data, [samples.len(), 3, h, w]), device)
+}
+
+/// Per-class loss weights from the training labels: (median frequency / frequency)^(1/2),
+/// clamped to [0.25, 4] (classes absent from the training set get 1). Rare classes such as
+/// puddles and people would otherwise barely move the loss, and mIoU weighs them as much as
+/// grass.
+pub fn class_weights(samples: &[SegSample]) -> [f32; Class::COUNT] {
+    let mut counts = [0u64; Class::COUNT];
+    for s in samples {
+        for &l in &s.label {
+            if (l as usize) < Class::COUNT {
+                counts[l as usize] += 1;
+            }
+        }
+    }
+    let mut present: Vec<u64> = counts.iter().copied().filter(|&c| c > 0).collect();
+    present.sort_unstable();
+    let median = present.get(present.len() / 2).copied().unwrap_or(1) as f32;
+    counts.map(|c| {
+        if c == 0 {
+            1.0
+        } else {
+            (median / c as f32).sqrt().clamp(0.25, 4.0)
+        }
+    })
+}
+
+/// Mirrors an image sample left-right.
+fn flipped(s: &SegSample, w: usize, h: usize) -> SegSample {
+    let mut out = s.clone();
+    for y in 0..h {
+        for x in 0..w {
+            let (d, src) = (y * w + x, y * w + (w - 1 - x));
+            out.rgb[d * 3..d * 3 + 3].copy_from_slice(&s.rgb[src * 3..src * 3 + 3]);
+            out.label[d] = s.label[src];
+        }
+    }
+    out
+}
+
+/// Trains the network; returns it in evaluation mode and the losses. Each sample of a batch is
+/// mirrored left-right with probability 1/2; the loss is cross-entropy weighted per class by
+/// [`class_weights`].
+pub fn train(samples: &[SegSample], cfg: &SegTrainConfig) -> (SegNet, Vec<f32>) {
+    use burn::optim::{AdamConfig, GradientsParams};
+    assert!(!samples.is_empty(), "training needs images");
+    let device = Device::flex().autodiff();
+    device.seed(cfg.seed);
+    let mut model = SegNet::new(&device);
+    let mut optim = AdamConfig::new().init();
+    let (w, h, k) = (cfg.width, cfg.height, Class::COUNT);
+    let weights = class_weights(samples);
+    let mut losses = Vec::new();
+    let mut state = cfg.seed;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        state >> 33
+    };
+    for _ in 0..cfg.steps {
+        let batch: Vec<SegSample> = (0..cfg.batch)
+            .map(|_| {
+                let s = &samples[next() as usize % samples.len()];
+                if next() & 1 == 1 { flipped(s, w, h) } else { s.clone() }
+            })
+            .collect();
+        let refs: Vec<&SegSample> = batch.iter().collect();
+        let x = input_tensor(&refs, w, h, &device);
+        let mut target = vec![0.0f32; batch.len() * k * w * h];
+        let mut total = 0.0f32;
+        for (b, s) in batch.iter().enumerate() {
+            for (i, &l) in s.label.iter().enumerate() {
+                if l != UNKNOWN_LABEL && (l as usize) < k {
+                    target[(b * k + l as usize) * w * h + i] = weights[l as usize];
+                    total += weights[l as usize];
+                }
+            }
+        }
+        let target = Tensor::<4>::from_data(TensorData::new(target, [batch.len(), k, h, w]), &device);
+        let (logits, _) = model.forward(x);
+        let loss = (log_softmax(logits, 1) * target).sum().neg() / total.max(1.0);
+        losses.push(loss.clone().into_scalar::<f32>());
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        model = optim.step(cfg.learning_rate, model, grads);
+    }
+    (model.valid(), losses)
+}
+
+/// Class per pixel at `width x height` from logits at the network's resolution: the logits are
+/// upsampled bilinearly before the argmax (smoother boundaries than resizing labels).
+fn labels_at(logits: Tensor<4>, width: usize, height: usize) -> Vec<u8> {
+    let up = resize(logits, [height, width]);
+    up.argmax(1)
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .expect("argmax data")
+        .into_iter()
+        .map(|c| c as u8)
+        .collect()
+}
+
+/// Segments one image (any size): resized to the network's input, labels back at full size.
+pub fn segment(model: &SegNet, cfg: &SegTrainConfig, rgb: &[u8], width: usize, height: usize) -> Vec<u8> {
+    let device = Device::flex();
+    let sample = SegSample {
+        rgb: resize_rgb(rgb, width, height, cfg.width, cfg.height),
+        label: Vec::new(),
+    };
+    let (logits, _) = model.forward(input_tensor(&[&sample], cfg.width, cfg.height, &device));
+    labels_at(logits, width, height)
+}
+
+/// Segments one image and returns the penultimate feature map as well (`[h/2, w/2, 32]` of the
+/// network's input size), for the fusion network's image stream.
+pub fn segment_with_features(
+    model: &SegNet,
+    cfg: &SegTrainConfig,
+    rgb: &[u8],
+    width: usize,
+    height: usize,
+) -> (Vec<u8>, crate::voxel::FeatureMap) {
+    let device = Device::flex();
+    let sample = SegSample {
+        rgb: resize_rgb(rgb, width, height, cfg.width, cfg.height),
+        label: Vec::new(),
+    };
+    let (logits, features) = model.forward(input_tensor(&[&sample], cfg.width, cfg.height, &device));
+    let labels = labels_at(logits, width, height);
+    let [_, c, fh, fw] = features.dims();
+    let chw = features.into_data().try_into_vec::<f32>().expect("feature data");
+    let mut hwc = vec![0.0f32; c * fh * fw];
+    for ch in 0..c {
+        for p in 0..fh * fw {
+            hwc[p * c + ch] = chw[ch * fh * fw + p];
+        }
+    }
+    (
+        labels,
+        crate::voxel::FeatureMap {
+            width: fw,
+            height: fh,
+            channels: c,
+            data: hwc,
+        },
+    )
+}
+
+/// One-hot features of a label image, at `w x h` (nearest): the image features an oracle
+/// segmenter gives the fusion network.
+pub fn one_hot_features(label: &[u8], width: usize, height: usize, w: usize, h: usize) -> crate::voxel::FeatureMap {
+    let small = resize_label(label, width, height, w, h);
+    let k = Class::COUNT;
+    let mut data = vec![0.0f32; w * h * k];
+    for (p, &l) in small.iter().enumerate() {
+        if (l as usize) < k {
+            data[p * k + l as usize] = 1.0;
+        }
+    }
+    crate::voxel::FeatureMap {
+        width: w,
+        height: h,
+        channels: k,
+        data,
+    }
+}
+
+/// A per-pixel colour classifier (the baseline the network must beat): the most frequent
+/// training class in each of 16^3 RGB bins.
+#[derive(Clone, Debug)]
+pub struct ColourClassifier {
+    bins: Vec<u8>,
+}
+
+impl ColourClassifier {
+    fn bin(p: &[u8]) -> usize {
+        ((p[0] as usize >> 4) << 8) | ((p[1] as usize >> 4) << 4) | (p[2] as usize >> 4)
+    }
+
+    /// Fits on training pixels.
+    pub fn fit(samples: &[SegSample]) -> ColourClassifier {
+        let mut counts = vec![[0u32; Class::COUNT]; 4096];
+        for s in samples {
+            for (i, &l) in s.label.iter().enumerate() {
+                if (l as usize) < Class::COUNT {
+                    counts[Self::bin(&s.rgb[i * 3..i * 3 + 3])][l as usize] += 1;
+                }
+            }
+        }
+        let fallback = (0..Class::COUNT)
+            .max_by_key(|&c| counts.iter().map(|b| b[c] as u64).sum::<u64>())
+            .unwrap_or(0) as u8;
+        let bins = counts
+            .iter()
+            .map(|b| {
+                if b.iter().all(|&v| v == 0) {
+                    fallback
+                } else {
+                    (0..Class::COUNT).max_by_key(|&c| b[c]).unwrap_or(0) as u8
+                }
+            })
+            .collect();
+        ColourClassifier { bins }
+    }
+
+    /// Classifies every pixel.
+    pub fn segment(&self, rgb: &[u8]) -> Vec<u8> {
+        rgb.chunks_exact(3).map(|p| self.bins[Self::bin(p)]).collect()
+    }
+}

@@ -1,0 +1,197 @@
+//! Image-guided pseudo-labels with uncertainty, exactly as section III-A of the paper:
+//! LiDAR points of frames t-50 .. t+100 labelled by projecting them into their own frame's
+//! segmentation (Eq. 1, I = K T P), moved into frame t with the SLAM poses, rasterised into the
+//! BEV grid by x, y; class scores c = mean of one-hot votes (Eq. 2), label = argmax (Eq. 3),
+//! uncertainty = normalised entropy with eps = 1e-6 (Eq. 4); cells with no point are unknown.
+//! Dynamic-class points only come from the reference scan and the scans next to it, with a
+//! higher weight.
+//!
+//! Efficiency: each frame's points are projected and labelled once, and kept in world
+//! coordinates (a per-sequence labelled map); a reference frame then only transforms and bins
+//! the points of its window. `aggregate_naive` re-projects every frame of the window for every
+//! reference frame, as the method reads; a test proves both give the same labels.
+
+use parry3d::math::{Mat3, Pose, Vector};
+use rayon::prelude::*;
+use sim::{BevGrid, Class, Frame, UNKNOWN_LABEL};
+
+/// Aggregation settings; the paper's are the defaults.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PseudoConfig {
+    /// Frames before the reference aggregated. Paper: 50.
+    pub past: usize,
+    /// Frames after the reference aggregated. Paper: 100.
+    pub future: usize,
+    /// Dynamic-class votes come from frames within this many of the reference. Paper: the
+    /// reference scan and the scans around it (1: three scans).
+    pub dynamic_half_window: usize,
+    /// Weight of a dynamic-class vote relative to a static one (votes are counted in u16).
+    pub dynamic_weight: u16,
+    /// The BEV grid (LiDAR frame of the reference).
+    pub grid: BevGrid,
+    /// Height crop in the reference LiDAR frame, metres. Paper: (-3, 5).
+    pub z_range_m: (f32, f32),
+    /// A point counts as seen by the camera when the depth image agrees within this share of
+    /// its depth (plus 5 cm); `None` keeps every point that projects into the image.
+    pub visibility_tolerance: Option<f32>,
+}
+
+impl PseudoConfig {
+    /// The paper's windows on a grid.
+    pub fn paper(grid: BevGrid) -> PseudoConfig {
+        PseudoConfig {
+            past: 50,
+            future: 100,
+            dynamic_half_window: 1,
+            dynamic_weight: 3,
+            grid,
+            z_range_m: (-3.0, 5.0),
+            visibility_tolerance: Some(0.05),
+        }
+    }
+}
+
+/// Labelled points of one frame, in the world frame (through the frame's SLAM pose).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct LabelledPoints {
+    pub world: Vec<Vector>,
+    pub class: Vec<u8>,
+}
+
+/// Pseudo-labels of one reference frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PseudoLabels {
+    /// Class per cell, row-major, `UNKNOWN_LABEL` where no point fell.
+    pub labels: Vec<u8>,
+    /// Normalised entropy per cell in [0, 1] (1 where unknown).
+    pub uncertainty: Vec<f32>,
+    /// Points per cell.
+    pub points: Vec<u32>,
+}
+
+/// Eq. 1: the frame's returns that project into its image (and, with a tolerance, that the
+/// depth image shows unoccluded), labelled by `label_of(point index, pixel index)`.
+fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) -> u8) -> LabelledPoints {
+    let cam = &frame.camera;
+    let img = &frame.image;
+    let mut out = LabelledPoints::default();
+    for (k, p) in frame.scan.points.iter().enumerate() {
+        if !p.is_return() {
+            continue;
+        }
+        let Some((u, v, depth)) = cam.project(p.position()) else {
+            continue;
+        };
+        let pixel = v as usize * img.width as usize + u as usize;
+        if let (Some(tol), Some(&d)) = (cfg.visibility_tolerance, img.depth_m.get(pixel))
+            && (d <= 0.0 || (d - depth).abs() > tol * depth + 0.05)
+        {
+            continue;
+        }
+        let class = label_of(k, pixel);
+        if class == UNKNOWN_LABEL {
+            continue;
+        }
+        out.world.push(frame.world_from_lidar * p.position());
+        out.class.push(class);
+    }
+    out
+}
+
+/// Labels a frame's points with a segmentation of its image (class per pixel).
+pub fn label_points(frame: &Frame, cfg: &PseudoConfig, segmentation: &[u8]) -> LabelledPoints {
+    project(frame, cfg, |_, pixel| segmentation[pixel])
+}
+
+/// Labels a frame's points with their exact classes (the same points as `label_points`):
+/// the input of the exact aggregated truth.
+pub fn label_points_exact(frame: &Frame, cfg: &PseudoConfig) -> LabelledPoints {
+    project(frame, cfg, |k, _| frame.scan.points[k].class)
+}
+
+/// Eq. 2-4 for reference frame `t` from every frame's labelled points and SLAM poses.
+pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], t: usize) -> PseudoLabels {
+    let k = Class::COUNT;
+    let cells = cfg.grid.len();
+    let mut scores = vec![0u16; cells * k];
+    // The world-to-reference transform as a matrix and the grid as offsets and scales, once.
+    let lidar_from_world = poses[t].inverse();
+    let m = Mat3::from_quat(lidar_from_world.rotation);
+    let tr = lidar_from_world.translation;
+    let g = &cfg.grid;
+    let inv_cell = 1.0 / g.cell_size_m;
+    let (rows, cols) = (g.rows() as f32, g.cols() as f32);
+    let (lo, hi) = (t.saturating_sub(cfg.past), (t + cfg.future).min(points.len() - 1));
+    let dynamic = Class::Dynamic.index();
+    for (tp, frame_points) in points.iter().enumerate().take(hi + 1).skip(lo) {
+        let near = tp.abs_diff(t) <= cfg.dynamic_half_window;
+        for (w, &c) in frame_points.world.iter().zip(&frame_points.class) {
+            if c == dynamic && !near {
+                continue;
+            }
+            let p = m * *w + tr;
+            if p.z < cfg.z_range_m.0 || p.z > cfg.z_range_m.1 {
+                continue;
+            }
+            let (r, col) = ((p.x - g.x_min_m) * inv_cell, (p.y - g.y_min_m) * inv_cell);
+            if !(r >= 0.0 && col >= 0.0 && r < rows && col < cols) {
+                continue;
+            }
+            let cell = r as usize * g.cols() + col as usize;
+            let slot = &mut scores[cell * k + c as usize];
+            *slot = slot.saturating_add(if c == dynamic { cfg.dynamic_weight } else { 1 });
+        }
+    }
+    finish(&scores, cells)
+}
+
+/// Votes to labels and uncertainties (Eq. 2-4).
+fn finish(scores: &[u16], cells: usize) -> PseudoLabels {
+    let k = Class::COUNT;
+    let log_k = (k as f32).ln();
+    let mut labels = vec![UNKNOWN_LABEL; cells];
+    let mut uncertainty = vec![1.0f32; cells];
+    let mut points = vec![0u32; cells];
+    for cell in 0..cells {
+        let s = &scores[cell * k..(cell + 1) * k];
+        let total: f32 = s.iter().map(|&v| v as f32).sum();
+        if total <= 0.0 {
+            continue;
+        }
+        let mut best = 0;
+        for c in 1..k {
+            if s[c] > s[best] {
+                best = c;
+            }
+        }
+        labels[cell] = best as u8;
+        let h: f32 = s.iter().map(|&v| v as f32 / total).map(|c| c * (c + 1e-6).ln()).sum();
+        uncertainty[cell] = (-h / log_k).clamp(0.0, 1.0);
+        points[cell] = s.iter().map(|&v| v as u32).sum();
+    }
+    PseudoLabels {
+        labels,
+        uncertainty,
+        points,
+    }
+}
+
+/// Pseudo-labels of every frame of a sequence (reference frames in parallel).
+pub fn aggregate_all(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose]) -> Vec<PseudoLabels> {
+    (0..points.len())
+        .into_par_iter()
+        .map(|t| aggregate(cfg, points, poses, t))
+        .collect()
+}
+
+/// The method as written: for reference `t`, every frame of the window is projected into its
+/// segmentation again. Slow; the reference the fast path is tested against.
+pub fn aggregate_naive(cfg: &PseudoConfig, frames: &[Frame], segmentations: &[Vec<u8>], t: usize) -> PseudoLabels {
+    let (lo, hi) = (t.saturating_sub(cfg.past), (t + cfg.future).min(frames.len() - 1));
+    let mut points = vec![LabelledPoints::default(); frames.len()];
+    for tp in lo..=hi {
+        points[tp] = label_points(&frames[tp], cfg, &segmentations[tp]);
+    }
+    let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+    aggregate(cfg, &points, &poses, t)
+}
