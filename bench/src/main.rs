@@ -1,21 +1,17 @@
-//! `ufo-bench`: the benchmark harness for off-road semantic terrain mapping.
+//! `ufo-bench`: the benchmark harness for off-road semantic terrain mapping. The command line
+//! and what each command prints; the work is in the `bench` library.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
+use bench::options::{RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval};
+use bench::pipeline::segmenter::ImageSegmenter;
+use bench::pipeline::{ablate, predict, pseudo, run, simulate, split, train};
+use bench::report::{console, table};
+use bench::{inspect, sweep};
 use clap::{Parser, Subcommand};
 use sim::Scenario;
-
-mod cmd_ablate;
-mod cmd_pseudo;
-mod cmd_run;
-mod cmd_scan;
-mod cmd_simulate;
-mod cmd_sweep;
-mod cmd_train;
-mod cmd_world;
-mod png;
 
 /// Benchmark harness for off-road semantic terrain mapping (UFO): procedural worlds, sensors
 /// with exact labels, pseudo-labels, fusion network, scores against pseudo and exact truth.
@@ -80,16 +76,15 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// Segmenter: `oracle` (the noisy oracle), `exact` (the exact label image) or
-        /// `network` (trained here on the train_* recordings, scored on the others beside a
-        /// per-pixel colour classifier).
-        #[arg(long, default_value = "oracle")]
-        segmenter: String,
+        /// Segmenter: the noisy oracle, the exact label image, or the network (trained here on
+        /// the train_* recordings, scored on the others beside a per-pixel colour classifier).
+        #[arg(long, value_enum, default_value_t = SegmenterKind::Oracle)]
+        segmenter: SegmenterKind,
         /// Training steps of the segmentation network.
-        #[arg(long, default_value_t = 300)]
+        #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().seg_steps)]
         seg_steps: usize,
         /// Noise of the oracle, in [0, 1].
-        #[arg(long, default_value_t = 0.2)]
+        #[arg(long, value_parser = unit_interval, default_value_t = RunOptions::default().noise)]
         noise: f32,
     },
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
@@ -103,21 +98,21 @@ enum Command {
         /// Output folder for the model.
         #[arg(long)]
         out: PathBuf,
-        /// ufo, lidar_only, early_fusion, no_attention or no_multiscale.
-        #[arg(long, default_value = "ufo")]
-        variant: String,
+        /// The network variant.
+        #[arg(long, value_enum, default_value_t = VariantArg::Ufo)]
+        variant: VariantArg,
         /// Plain cross-entropy instead of Eq. 5.
         #[arg(long)]
         plain_loss: bool,
         /// Epochs (default: the preset's).
-        #[arg(long)]
+        #[arg(long, value_parser = at_least_one)]
         epochs: Option<usize>,
         /// Use every n-th training frame.
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, value_parser = at_least_one, default_value_t = 1)]
         stride: usize,
     },
-    /// Predict the eval_* recordings with a trained model, from one scan and one image per
-    /// frame, and score against the pseudo truth and the exact truth.
+    /// Predict recordings with a trained model, from one scan and one image per frame, and
+    /// score against the pseudo truth and the exact truth.
     Predict {
         /// A `simulate` output folder (or a folder of .mcap files).
         recordings: PathBuf,
@@ -130,9 +125,9 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// Which recordings: `eval` (held out) or `train` (to see the generalisation gap).
-        #[arg(long, default_value = "eval")]
-        split: String,
+        /// Which recordings.
+        #[arg(long, value_enum, default_value_t = Split::Eval)]
+        split: Split,
     },
     /// Train the variants (fusion on/off, Eq. 5 on/off, early fusion, without attention,
     /// without multi-scale) on the same pseudo-labels and print Tables II and III.
@@ -155,7 +150,7 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// Cells run at once (default: the file's `jobs`, else 1).
-        #[arg(long)]
+        #[arg(long, value_parser = at_least_one)]
         jobs: Option<usize>,
     },
     /// Check a scenario file and print it fully resolved (every default filled in).
@@ -165,72 +160,6 @@ enum Command {
     },
 }
 
-/// Options of `run`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct RunOptions {
-    /// Segmenter of the pseudo-labels and source of image features: `network` (trained here),
-    /// `oracle` (noisy oracle) or `exact`.
-    #[arg(long, default_value = "network")]
-    pub segmenter: String,
-    /// Noise of the oracle segmenter, in [0, 1].
-    #[arg(long, default_value_t = 0.2)]
-    pub noise: f32,
-    /// Training steps of the segmentation network.
-    #[arg(long, default_value_t = 300)]
-    pub seg_steps: usize,
-    /// Fusion-network epochs. 1 by default so that the default scenario finishes in about
-    /// 10 minutes on 2 cores; the paper trains 30.
-    #[arg(long, default_value_t = 1)]
-    pub epochs: usize,
-    /// Train on every n-th frame of the training sequences.
-    #[arg(long, default_value_t = 12)]
-    pub train_stride: usize,
-    /// Predict every n-th frame of the evaluation sequences.
-    #[arg(long, default_value_t = 3)]
-    pub eval_stride: usize,
-}
-
-fn segmenter(
-    recordings: &std::path::Path,
-    out: &std::path::Path,
-    kind: &str,
-    noise: f32,
-    seg_steps: usize,
-) -> Result<cmd_pseudo::ImageSegmenter> {
-    anyhow::ensure!((0.0..=1.0).contains(&noise), "--noise {noise}: must be in [0, 1]");
-    Ok(match kind {
-        "exact" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::Exact),
-        "oracle" => cmd_pseudo::ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed: 1 }),
-        "network" => {
-            let cfg = ufo::nn::seg2d::SegTrainConfig {
-                steps: seg_steps,
-                ..ufo::nn::seg2d::SegTrainConfig::lean()
-            };
-            let (seg, report) = cmd_pseudo::train_network(recordings, out, cfg)?;
-            let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}%", 100.0 * v));
-            println!(
-                "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {} (accuracy {}), colour classifier mIoU {} (accuracy {})",
-                report.training_images,
-                report.training_secs,
-                report.first_loss,
-                report.last_loss,
-                pct(report.held_out_mean_iou),
-                pct(report.held_out_accuracy),
-                pct(report.colour_classifier_mean_iou),
-                pct(report.colour_classifier_accuracy)
-            );
-            seg
-        }
-        other => anyhow::bail!("--segmenter {other}: expected `network`, `exact` or `oracle`"),
-    })
-}
-
-fn variant(name: &str) -> Result<ufo::nn::fusion::Variant> {
-    ufo::nn::fusion::Variant::parse(name).with_context(|| {
-        format!("--variant {name}: expected one of ufo, lidar_only, early_fusion, no_attention, no_multiscale")
-    })
-}
-
 fn load(path: &Option<PathBuf>) -> Result<Scenario> {
     Ok(match path {
         Some(p) => Scenario::load(p)?,
@@ -238,81 +167,103 @@ fn load(path: &Option<PathBuf>) -> Result<Scenario> {
     })
 }
 
-fn run(cli: Cli) -> Result<()> {
-    let default_run = || {
-        let cli = Cli::parse_from(["ufo-bench", "run"]);
-        cli.command.expect("run")
-    };
-    match cli.command.unwrap_or_else(default_run) {
+/// `runs/NAME[/sub]` unless `--out` says otherwise.
+fn out_or(out: Option<PathBuf>, scenario: &Scenario, sub: &str) -> PathBuf {
+    out.unwrap_or_else(|| {
+        let dir = PathBuf::from("runs").join(&scenario.name);
+        if sub.is_empty() { dir } else { dir.join(sub) }
+    })
+}
+
+fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::TrainOptions, stride: usize) -> Result<()> {
+    let seg = ImageSegmenter::load(labels)?;
+    let (grid, frames) = split::load_split(recordings, labels, &seg, Split::Train.prefix(), stride)?;
+    let s = train::train_on(&frames, &grid, &seg, out, &opt)?;
+    let losses = &s.report.losses;
+    println!(
+        "trained {} on {} frames: {} steps in {:.0} s, loss {:.3} -> {:.3}; model in {}",
+        opt.variant.name(),
+        s.frames,
+        s.report.steps,
+        s.report.secs,
+        losses.first().copied().unwrap_or(f32::NAN),
+        losses.last().copied().unwrap_or(f32::NAN),
+        out.display()
+    );
+    Ok(())
+}
+
+fn predict_command(recordings: &Path, labels: &Path, model: &Path, out: &Path, which: Split) -> Result<()> {
+    let seg = ImageSegmenter::load(labels)?;
+    let net = train::load_model(model)?;
+    let (grid, frames) = split::load_split(recordings, labels, &seg, which.prefix(), 1)?;
+    let s = predict::predict_on(&frames, &grid, &net, net.config.variant.name(), out)?;
+    print!("{}", table::table(&[&s]));
+    for l in &s.latency {
+        println!("{:>16}: median {:.1} ms, p99 {:.1} ms", l.stage, l.median_ms, l.p99_ms);
+    }
+    println!("predictions and predict.json in {}", out.display());
+    Ok(())
+}
+
+fn dispatch(command: Command) -> Result<()> {
+    match command {
         Command::Run { scenario, out, options } => {
             let scenario = load(&scenario)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
-            cmd_run::run(&scenario, &out, &options)?;
+            run::run(&scenario, &out_or(out, &scenario, ""), &options)?;
         }
         Command::Ablate { scenario, out, options } => {
             let scenario = load(&scenario)?;
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-ablate", scenario.name)));
-            let md = cmd_ablate::run(&scenario, &out, &options)?;
+            let md = ablate::run(&scenario, &out, &options)?;
             println!("{md}");
             println!("ablation.md and ablation.json in {}", out.display());
         }
-        Command::Sweep { sweep, out, jobs } => cmd_sweep::run(&sweep, out, jobs)?,
+        Command::Sweep { sweep, out, jobs } => sweep::run(&sweep, out, jobs)?,
         Command::World { scenario, out } => {
             let scenario = load(&scenario)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("world"));
-            let (_, summary) = cmd_world::run(&scenario, &out)?;
-            cmd_world::print(&summary, &out);
+            let out = out_or(out, &scenario, "world");
+            let (_, summary) = inspect::world::run(&scenario, &out)?;
+            console::print_world(&summary, &out);
         }
         Command::Scan { scenario, out, at_m } => {
             let scenario = load(&scenario)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name).join("scan"));
-            let summary = cmd_scan::run(&scenario, &out, at_m)?;
-            cmd_scan::print(&summary, &out);
+            let out = out_or(out, &scenario, "scan");
+            let summary = inspect::scan::run(&scenario, &out, at_m)?;
+            console::print_scan(&summary, &out);
         }
         Command::Simulate { scenario, out, rellis } => {
             let scenario = load(&scenario)?;
-            let out = out.unwrap_or_else(|| PathBuf::from("runs").join(&scenario.name));
-            let summary = cmd_simulate::run(&scenario, &out, rellis)?;
-            cmd_simulate::print(&summary, &out);
+            let out = out_or(out, &scenario, "");
+            let summary = simulate::run(&scenario, &out, rellis)?;
+            console::print_simulate(&summary, &out);
         }
         Command::PseudoLabel {
             recordings,
             out,
-            segmenter: kind,
+            segmenter,
             noise,
             seg_steps,
         } => {
-            let seg = segmenter(&recordings, &out, &kind, noise, seg_steps)?;
-            let results = cmd_pseudo::run(&recordings, &out, &seg, None)?;
-            cmd_pseudo::print(&results, &out);
+            let seg = ImageSegmenter::build(segmenter, noise, seg_steps, &recordings, &out)?;
+            let results = pseudo::run(&recordings, &out, &seg, None)?;
+            console::print_audit(&results, &out);
         }
         Command::Train {
             recordings,
             labels,
             out,
-            variant: name,
+            variant,
             plain_loss,
             epochs,
             stride,
         } => {
-            let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
-            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, "train", stride)?;
-            let opt = cmd_train::TrainOptions {
-                variant: variant(&name)?,
+            let opt = train::TrainOptions {
+                variant: variant.into(),
                 uncertainty_weighted: !plain_loss,
                 epochs,
             };
-            let s = cmd_train::train_on(&frames, &grid, &seg, &out, &opt)?;
-            println!(
-                "trained {} on {} frames: {} steps in {:.0} s, loss {:.3} -> {:.3}; model in {}",
-                name,
-                s.frames,
-                s.report.steps,
-                s.report.secs,
-                s.report.losses.first().copied().unwrap_or(f32::NAN),
-                s.report.losses.last().copied().unwrap_or(f32::NAN),
-                out.display()
-            );
+            train_command(&recordings, &labels, &out, opt, stride)?;
         }
         Command::Predict {
             recordings,
@@ -320,21 +271,7 @@ fn run(cli: Cli) -> Result<()> {
             model,
             out,
             split,
-        } => {
-            anyhow::ensure!(
-                split == "eval" || split == "train",
-                "--split {split}: expected `eval` or `train`"
-            );
-            let seg = cmd_pseudo::ImageSegmenter::load(&labels)?;
-            let net = cmd_train::load_model(&model)?;
-            let (grid, frames) = cmd_train::load_split(&recordings, &labels, &seg, &split, 1)?;
-            let s = cmd_train::predict_on(&frames, &grid, &net, net.config.variant.name(), &out)?;
-            print!("{}", cmd_train::table(&[&s]));
-            for l in &s.latency {
-                println!("{:>16}: median {:.1} ms, p99 {:.1} ms", l.stage, l.median_ms, l.p99_ms);
-            }
-            println!("predictions and predict.json in {}", out.display());
-        }
+        } => predict_command(&recordings, &labels, &model, &out, split)?,
         Command::Check { scenario } => {
             let scenario = Scenario::load(&scenario)?;
             print!("{}", scenario.to_toml());
@@ -344,7 +281,14 @@ fn run(cli: Cli) -> Result<()> {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    // No subcommand: the whole job on the embedded default scenario.
+    let command = cli.command.unwrap_or(Command::Run {
+        scenario: None,
+        out: None,
+        options: RunOptions::default(),
+    });
+    match dispatch(command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");

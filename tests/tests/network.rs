@@ -63,16 +63,16 @@ fn compare_with_dense(strided: bool) {
     let feats: Vec<f32> = Tensor::<1>::random([set.len() * c_in], Distribution::Normal(0.0, 1.0), &device)
         .into_data()
         .try_to_vec::<f32>()
-        .unwrap();
+        .expect("f32 data");
     let w: Vec<f32> = Tensor::<1>::random([k * c_in * c_out], Distribution::Normal(0.0, 0.5), &device)
         .into_data()
         .try_to_vec::<f32>()
-        .unwrap();
+        .expect("f32 data");
     let no = out_set.len();
     let r: Vec<f32> = Tensor::<1>::random([no * c_out], Distribution::Normal(0.0, 1.0), &device)
         .into_data()
         .try_to_vec::<f32>()
-        .unwrap();
+        .expect("f32 data");
 
     // Sparse.
     let x = Tensor::<2>::from_data(TensorData::new(feats.clone(), [set.len(), c_in]), &device).require_grad();
@@ -80,9 +80,19 @@ fn compare_with_dense(strided: bool) {
     let y = sparse_conv(x.clone(), wt.clone(), &rules);
     let loss = (y.clone() * Tensor::<2>::from_data(TensorData::new(r.clone(), [no, c_out]), &device)).sum();
     let grads = loss.backward();
-    let ys: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap();
-    let gx: Vec<f32> = x.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
-    let gw: Vec<f32> = wt.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let ys: Vec<f32> = y.into_data().try_to_vec::<f32>().expect("f32 data");
+    let gx: Vec<f32> = x
+        .grad(&grads)
+        .expect("gradient")
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 data");
+    let gw: Vec<f32> = wt
+        .grad(&grads)
+        .expect("gradient")
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 data");
 
     // The composed reference gives the same forward.
     let composed: Vec<f32> = sparse_conv_composed(
@@ -92,7 +102,7 @@ fn compare_with_dense(strided: bool) {
     )
     .into_data()
     .try_to_vec::<f32>()
-    .unwrap();
+    .expect("f32 data");
     for (a, b) in ys.iter().zip(&composed) {
         assert!((a - b).abs() < 1e-4, "custom op {a} vs composed {b}");
     }
@@ -128,9 +138,19 @@ fn compare_with_dense(strided: bool) {
     let rd = dense(&out_set, &r, c_out, m);
     let lossd = (yd.clone() * Tensor::<5>::from_data(TensorData::new(rd, [1, c_out, m, m, m]), &device)).sum();
     let gd = lossd.backward();
-    let yv: Vec<f32> = yd.into_data().try_to_vec::<f32>().unwrap();
-    let gxd: Vec<f32> = xd.grad(&gd).unwrap().into_data().try_to_vec::<f32>().unwrap();
-    let gwd: Vec<f32> = wdt.grad(&gd).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let yv: Vec<f32> = yd.into_data().try_to_vec::<f32>().expect("f32 data");
+    let gxd: Vec<f32> = xd
+        .grad(&gd)
+        .expect("gradient")
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 data");
+    let gwd: Vec<f32> = wdt
+        .grad(&gd)
+        .expect("gradient")
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 data");
     for (i, co) in out_set.coords.iter().enumerate() {
         for ch in 0..c_out {
             let (a, b) = (ys[i * c_out + ch], at(&yv, c_out, m, *co, ch));
@@ -331,13 +351,17 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
 
     // Checkpoint round trip: identical outputs.
     let dir = std::env::temp_dir().join(format!("ufo-ckpt-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::create_dir_all(&dir).expect("test folder");
     let path = dir.join("model.safetensors");
     save_weights(&model, &path).expect("save");
     let loaded = load_weights(FusionNet::new(&net, &Device::flex()), &path).expect("load");
     let (v, g, _, _) = prepare(&net, &samples, &[(1, Augment::default())]);
-    let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().unwrap();
-    let b: Vec<f32> = loaded.forward(&v, &g).into_data().try_to_vec::<f32>().unwrap();
+    let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().expect("f32 data");
+    let b: Vec<f32> = loaded
+        .forward(&v, &g)
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("f32 data");
     assert_eq!(a, b, "outputs after a checkpoint round trip");
     std::fs::remove_dir_all(&dir).ok();
 }

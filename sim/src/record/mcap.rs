@@ -446,7 +446,7 @@ impl PartialFrame {
             })
             .collect();
         let beams = points.iter().map(|p| p.ring as usize + 1).max().unwrap_or(0);
-        let columns = if beams > 0 { points.len() / beams } else { 0 };
+        let columns = points.len().checked_div(beams).unwrap_or(0);
         let image = self.image.ok_or(format!("{at}: no /camera/image"))?;
         let label = self.label.ok_or(format!("{at}: no /camera/label"))?;
         let (w, h) = (image.width, image.height);
@@ -494,7 +494,7 @@ impl PartialFrame {
         let bev_truth = match self.grid {
             Some(g) => {
                 let rows = g.column_count as usize;
-                let cols = if rows > 0 { g.data.len() / rows } else { 0 };
+                let cols = g.data.len().checked_div(rows).unwrap_or(0);
                 let cell = g.cell_size.map_or(0.0, |c| c.x as f32);
                 let origin = g.pose.map(|p| our_pose(&p).translation).unwrap_or(Vector::ZERO);
                 let grid = BevGrid {

@@ -27,10 +27,18 @@ pub struct Site<'a> {
     pub roads: &'a [Road],
 }
 
+/// `lo < v < hi` (false for NaN).
+fn strictly_between(v: f32, lo: f32, hi: f32) -> bool {
+    v > lo && v < hi
+}
+
+/// A circle on the ground: centre x, y and radius, metres.
+type Circle = (f32, f32, f32);
+
 /// Circles already taken, bucketed for quick rejection.
 #[derive(Default)]
 pub struct Occupancy {
-    buckets: HashMap<(i32, i32), Vec<(f32, f32, f32)>>,
+    buckets: HashMap<(i32, i32), Vec<Circle>>,
 }
 
 const BUCKET_M: f32 = 8.0;
@@ -143,7 +151,7 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             );
             let r = (l * 0.5f32 + 0.4).hypot(w * 0.5 + 0.4);
             let d = site.road_edge_distance(x, y);
-            if !(d > r + 3.0 && d < r + 25.0) || !site.ground_ok(x, y, r, 3.0) || !occ.is_free(x, y, r + 1.0) {
+            if !strictly_between(d, r + 3.0, r + 25.0) || !site.ground_ok(x, y, r, 3.0) || !occ.is_free(x, y, r + 1.0) {
                 continue;
             }
             let z = site.base_height(x, y, r);

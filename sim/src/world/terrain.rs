@@ -121,11 +121,11 @@ pub fn box_blur(values: &mut [f32], grid: &GridSpec, r: usize) {
 fn blur_line(line: &mut [f32], r: usize) {
     let n = line.len();
     let mut prefix = vec![0.0f64; n + 1];
-    for i in 0..n {
-        prefix[i + 1] = prefix[i] + line[i] as f64;
+    for (i, &v) in line.iter().enumerate() {
+        prefix[i + 1] = prefix[i] + v as f64;
     }
-    for i in 0..n {
+    for (i, v) in line.iter_mut().enumerate() {
         let (a, b) = (i.saturating_sub(r), (i + r + 1).min(n));
-        line[i] = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
+        *v = ((prefix[b] - prefix[a]) / (b - a) as f64) as f32;
     }
 }

@@ -247,6 +247,7 @@ unsafe impl Sync for RowsPtr {}
 
 /// `c [m, n] (+)= a [m, k] b [k, n]`, with `a` read as its transpose when `a_t` (then `a` is
 /// `[k, m]` row-major). The `gemm` crate's kernels, as burn's flex uses.
+#[allow(clippy::too_many_arguments)] // a BLAS-style signature: sizes, then each operand
 fn gemm(m: usize, n: usize, k: usize, c: &mut [f32], accumulate: bool, a: &[f32], a_t: bool, b: &[f32]) {
     if m == 0 || n == 0 {
         return;
@@ -354,6 +355,7 @@ fn forward_raw(x: &[f32], w: &[f32], c_in: usize, c_out: usize, rules: &Rulebook
 }
 
 /// Backward on raw data: (d input, d weights).
+#[allow(clippy::too_many_arguments)] // operands, sizes, rulebook and which gradients
 fn backward_raw(
     x: &[f32],
     w: &[f32],

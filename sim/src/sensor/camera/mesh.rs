@@ -231,7 +231,7 @@ pub fn terrain_vertices(
     let cells = TERRAIN_TILE_CELLS;
     let (tx, ty) = ((g.nx - 1).div_ceil(cells), (g.ny - 1).div_ceil(cells));
     let h = |ix: usize, iy: usize| world.heights[g.index(ix.min(g.nx - 1), iy.min(g.ny - 1))];
-    let mut visible: Vec<(f32, usize, usize, usize, usize, usize)> = Vec::new();
+    let mut visible: Vec<(f32, TileSpan)> = Vec::new();
     for by in 0..ty {
         for bx in 0..tx {
             let (x0, y0) = (bx * cells, by * cells);
@@ -260,26 +260,28 @@ pub fn terrain_vertices(
             while step < cells && (2 * step) as f32 * g.cell_size_m * fx_px / dist <= TERRAIN_PIXELS_PER_CELL {
                 step *= 2;
             }
-            visible.push((dist, x0, y0, x1, y1, step));
+            visible.push((dist, TileSpan { x0, y0, x1, y1, step }));
         }
     }
     // Near to far, so that the depth test culls hidden fragments early.
     visible.sort_by(|a, b| a.0.total_cmp(&b.0));
-    for (_, x0, y0, x1, y1, step) in visible {
-        emit_tile(world, x0, y0, x1, y1, step, out, indices);
+    for (_, span) in visible {
+        emit_tile(world, span, out, indices);
     }
 }
 
-fn emit_tile(
-    world: &World,
+/// The height samples [x0, x1] x [y0, y1] of a terrain tile, drawn every `step` samples.
+#[derive(Clone, Copy, Debug)]
+struct TileSpan {
     x0: usize,
     y0: usize,
     x1: usize,
     y1: usize,
     step: usize,
-    out: &mut Vec<Vertex>,
-    indices: &mut Vec<u32>,
-) {
+}
+
+fn emit_tile(world: &World, span: TileSpan, out: &mut Vec<Vertex>, indices: &mut Vec<u32>) {
+    let TileSpan { x0, y0, x1, y1, step } = span;
     let g = &world.grid;
     let h = |ix: usize, iy: usize| world.heights[g.index(ix, iy)];
     let normal = |ix: usize, iy: usize| {

@@ -1,4 +1,4 @@
-//! `ufo-bench world`: generate a scenario's world and write PNGs a person can look at.
+//! Generate a scenario's world and write PNGs a person can look at.
 
 use std::path::Path;
 use std::time::Instant;
@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use sim::{Class, ObjectKind, Scenario, World};
 
-use crate::png;
+use crate::report::png;
 
 /// What `world` reports (also written as `world.json`).
 #[derive(Debug, Serialize)]
@@ -124,41 +124,4 @@ fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSum
         actors: world.actors.len(),
         road_length_m: world.roads.iter().map(|r| r.length_m()).sum(),
     }
-}
-
-/// Prints the summary as a small table.
-pub fn print(summary: &WorldSummary, out: &Path) {
-    println!(
-        "world '{}': {} x {} m, {} samples, generated in {:.2} s, fingerprint {}",
-        summary.scenario,
-        summary.size_m[0],
-        summary.size_m[1],
-        summary.samples,
-        summary.generate_secs,
-        summary.fingerprint
-    );
-    println!(
-        "height {:.2} .. {:.2} m, roads {:.0} m, {} moving actors",
-        summary.height_range_m[0], summary.height_range_m[1], summary.road_length_m, summary.actors
-    );
-    println!("{:<10} {:>9} {:>9}", "class", "ground %", "top %");
-    for class in Class::ALL {
-        let g = summary
-            .ground_coverage
-            .iter()
-            .find(|(n, _)| n == class.name())
-            .map_or(0.0, |v| v.1);
-        let t = summary
-            .top_surface_coverage
-            .iter()
-            .find(|(n, _)| n == class.name())
-            .map_or(0.0, |v| v.1);
-        println!("{:<10} {:>9.2} {:>9.2}", class.name(), 100.0 * g, 100.0 * t);
-    }
-    let objects: Vec<String> = summary.objects.iter().map(|(k, n)| format!("{n} {k}")).collect();
-    println!("objects: {}", objects.join(", "));
-    println!(
-        "wrote {}/{{class_map,ground_map,height_map}}.png and world.json",
-        out.display()
-    );
 }

@@ -1,4 +1,4 @@
-//! `ufo-bench ablate`: the variants of the network trained on the same pseudo-labels, and
+//! Ablations: the variants of the network trained on the same pseudo-labels, and
 //! Tables II and III in the paper's layout, against pseudo truth and exact truth.
 
 use std::path::Path;
@@ -8,10 +8,10 @@ use serde::Serialize;
 use sim::Scenario;
 use ufo::nn::fusion::Variant;
 
-use crate::cmd_run::{prepare, train_and_predict};
-use crate::cmd_train::PredictSummary;
-use crate::cmd_train::pct;
-use crate::{RunOptions, png};
+use crate::options::RunOptions;
+use crate::pipeline::predict::PredictSummary;
+use crate::pipeline::run::{prepare, train_and_predict};
+use crate::report::{pct, png};
 
 #[derive(Serialize)]
 struct Row<'a> {

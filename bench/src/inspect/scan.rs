@@ -1,4 +1,4 @@
-//! `ufo-bench scan`: one LiDAR scan and one camera frame from a pose on the road, written as
+//! One LiDAR scan and one camera frame from a pose on the road, written as
 //! images a person can check by eye.
 
 use std::path::Path;
@@ -10,7 +10,7 @@ use serde::Serialize;
 use sim::sensor::lidar::scan::{cast_scan, class_histogram};
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
 
-use crate::png;
+use crate::report::png;
 
 /// What `scan` reports (also `scan.json`).
 #[derive(Debug, Serialize)]
@@ -164,22 +164,4 @@ fn bev_points(scan: &Scan, range_m: f32, px_per_m: u32) -> RgbImage {
         }
     }
     img
-}
-
-pub fn print(s: &ScanSummary, out: &Path) {
-    println!(
-        "scan '{}': {} rays, {} returns, LiDAR {:.1} ms, camera {:.1} ms on {}",
-        s.scenario, s.rays, s.returns, s.lidar_ms, s.camera_ms, s.camera_adapter
-    );
-    let per: Vec<String> = s
-        .returns_per_class
-        .iter()
-        .filter(|(_, n)| *n > 0)
-        .map(|(c, n)| format!("{c} {n}"))
-        .collect();
-    println!("returns by class: {}", per.join(", "));
-    println!(
-        "wrote {}/{{camera_rgb,camera_label,camera_depth,camera_lidar_overlay,lidar_bev,bev_truth}}.png and scan.json",
-        out.display()
-    );
 }

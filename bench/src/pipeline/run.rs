@@ -1,4 +1,5 @@
-//! `ufo-bench run`: the whole job on one scenario, and its report.
+//! The whole job on one scenario: simulate, segment and pseudo-label, image features, train UFO
+//! and the LiDAR-only baseline, predict the evaluation frames, and the report.
 
 use std::path::Path;
 use std::time::Instant;
@@ -8,9 +9,15 @@ use serde::Serialize;
 use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
 
-use crate::cmd_pseudo::{self, ImageSegmenter, SequenceAudit};
-use crate::cmd_train::{self, PredictSummary, SplitFrame, TrainOptions, TrainSummary, pct};
-use crate::{RunOptions, cmd_simulate, png};
+use crate::options::RunOptions;
+use crate::pipeline::predict::{PredictSummary, predict_on};
+use crate::pipeline::pseudo::{self, SequenceAudit};
+use crate::pipeline::segmenter::ImageSegmenter;
+use crate::pipeline::simulate;
+use crate::pipeline::split::{SplitFrame, load_split};
+use crate::pipeline::train::{TrainOptions, TrainSummary, load_model, train_on};
+use crate::report::table::{self, pct};
+use crate::report::{Latency, png};
 
 /// `metrics.json`.
 #[derive(Serialize)]
@@ -33,7 +40,7 @@ pub struct Prepared {
     pub audit: Vec<SequenceAudit>,
     pub frames: usize,
     pub sim_secs: f64,
-    pub sim_latency: Vec<cmd_train::Latency>,
+    pub sim_latency: Vec<Latency>,
     pub stages: Vec<(String, f64)>,
 }
 
@@ -48,22 +55,22 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     };
 
     eprintln!("[1/5] simulate");
-    let sim = cmd_simulate::run(scenario, out, false)?;
-    cmd_simulate::print(&sim, out);
+    let sim = simulate::run(scenario, out, false)?;
+    crate::report::console::print_simulate(&sim, out);
     let frames: usize = sim.sequences.iter().map(|s| s.frames).sum();
     let sim_secs = t.elapsed().as_secs_f64();
     lap("simulate", &mut t);
 
     eprintln!("[2/5] segmentation and pseudo-labels");
     let pseudo_dir = out.join("pseudo");
-    let seg = crate::segmenter(out, &pseudo_dir, &opt.segmenter, opt.noise, opt.seg_steps)?;
-    let audit = cmd_pseudo::run(out, &pseudo_dir, &seg, None)?;
-    cmd_pseudo::print(&audit, &pseudo_dir);
+    let seg = ImageSegmenter::build(opt.segmenter, opt.noise, opt.seg_steps, out, &pseudo_dir)?;
+    let audit = pseudo::run(out, &pseudo_dir, &seg, None)?;
+    crate::report::console::print_audit(&audit, &pseudo_dir);
     lap("segmentation + pseudo-labels", &mut t);
 
     eprintln!("[3/5] image features");
-    let (grid, train_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
-    let (_, eval_frames) = cmd_train::load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
+    let (grid, train_frames) = load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
+    let (_, eval_frames) = load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
     lap("image features", &mut t);
     Ok(Prepared {
         seg,
@@ -93,9 +100,9 @@ pub fn train_and_predict(
         epochs: Some(opt.epochs),
     };
     let model_dir = out.join("models").join(&name);
-    let trained = cmd_train::train_on(&p.train_frames, &p.grid, &p.seg, &model_dir, &o)?;
-    let model = cmd_train::load_model(&model_dir)?;
-    let predicted = cmd_train::predict_on(
+    let trained = train_on(&p.train_frames, &p.grid, &p.seg, &model_dir, &o)?;
+    let model = load_model(&model_dir)?;
+    let predicted = predict_on(
         &p.eval_frames,
         &p.grid,
         &model,
@@ -130,7 +137,7 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     stages.push(("train + predict".into(), t.elapsed().as_secs_f64()));
 
     let rows: Vec<&PredictSummary> = predicted.iter().collect();
-    let table = cmd_train::table(&rows);
+    let table = table::table(&rows);
     let mut report = format!("# Run `{}`\n\n", scenario.name);
     report.push_str(&format!(
         "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames (every {}th), {} epoch(s); {} evaluation frames (every {}th).\n\n",

@@ -1,57 +1,23 @@
-//! `ufo-bench pseudo-label`: segmentation and aggregation on recordings, the labels and
-//! uncertainties, and the audit against exact truth.
+//! The image segmenter of a run: an oracle (exact or noisy) or the segmentation network trained
+//! on the `train_*` recordings; its files (`segmenter.json`, `segnet.safetensors`) so that
+//! `train` and `predict` rebuild the same one.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use image::{Rgb, RgbImage};
-use indicatif::{ProgressBar, ProgressStyle};
-use parry3d::math::Pose;
 use serde::Serialize;
-use sim::{BevGrid, Class, UNKNOWN_LABEL};
+use sim::Class;
 use ufo::Segmenter;
 use ufo::nn::seg2d::{
     ColourClassifier, SegNet, SegSample, SegTrainConfig, one_hot_features, resize_label, resize_rgb, segment,
     segment_with_features, train,
 };
-use ufo::pseudo::aggregate::{LabelledPoints, PseudoConfig, aggregate_all, label_points, label_points_exact};
-use ufo::pseudo::audit::{Audit, AuditReport};
 use ufo::voxel::FeatureMap;
 
-use crate::png;
-
-#[derive(Debug, Serialize)]
-pub struct SequenceAudit {
-    pub sequence: String,
-    pub frames: usize,
-    pub reference_frames_per_s: f64,
-    pub audit: AuditReport,
-}
-
-/// The recordings under a folder (`sequences/*.mcap` of `simulate`) or one file.
-pub fn recordings(path: &Path) -> Result<Vec<PathBuf>> {
-    if path.is_file() {
-        return Ok(vec![path.to_path_buf()]);
-    }
-    let dir = if path.join("sequences").is_dir() {
-        path.join("sequences")
-    } else {
-        path.to_path_buf()
-    };
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-        .collect();
-    files.sort();
-    anyhow::ensure!(
-        !files.is_empty(),
-        "{}: no .mcap recordings (run `ufo-bench simulate` first)",
-        dir.display()
-    );
-    Ok(files)
-}
+use crate::options::SegmenterKind;
+use crate::pipeline::recordings::recordings;
+use crate::report::{pct, png};
 
 /// How images are segmented.
 pub enum ImageSegmenter {
@@ -242,158 +208,34 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     Ok((ImageSegmenter::Network(Box::new(model), cfg), report))
 }
 
-pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
-    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    segmenter.save(out)?;
-    let mut results = Vec::new();
-    for file in recordings(input)? {
-        let name = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        eprintln!("reading {}...", file.display());
-        let frames = sim::record::mcap::read(&file)?;
-        anyhow::ensure!(!frames.is_empty(), "{}: no frames", file.display());
-        let grid = grid
-            .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
-            .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig::paper(grid);
-        let bar = ProgressBar::new(frames.len() as u64);
-        bar.set_style(
-            ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
-                .expect("template"),
-        );
-        bar.set_message(name.clone());
-        let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
-        let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
-        for f in &frames {
-            let seg = segmenter.segment(f);
-            points.push(label_points(f, &cfg, &seg));
-            exact_points.push(label_points_exact(f, &cfg));
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
-        let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
-        let start = Instant::now();
-        let pseudo = aggregate_all(&cfg, &points, &poses);
-        let rate = frames.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
-        let exact = aggregate_all(&cfg, &exact_points, &poses);
-        let mut audit = Audit::default();
-        let seq_dir = out.join(&name);
-        std::fs::create_dir_all(&seq_dir)?;
-        ufo::pseudo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
-        for (k, f) in frames.iter().enumerate() {
-            let Some(truth) = &f.bev_truth else { continue };
-            anyhow::ensure!(
-                truth.grid == grid,
-                "{}: frame {k}: the recorded truth grid differs from the pseudo-label grid",
-                file.display()
-            );
-            audit.add(&pseudo[k], &exact[k], &truth.labels);
-            if k % 25 == 0 {
-                // Pseudo-label, uncertainty, exact truth, error map, side by side.
-                let p = &pseudo[k];
-                let u = png::bev_map(&grid, |i| {
-                    if p.labels[i] == UNKNOWN_LABEL {
-                        [255, 255, 255]
-                    } else {
-                        png::turbo(p.uncertainty[i])
-                    }
-                });
-                let side = png::side_by_side(&[
-                    png::bev_classes(&grid, &p.labels),
-                    u,
-                    png::bev_classes(&grid, &truth.labels),
-                    png::bev_errors(&grid, &p.labels, &truth.labels),
-                ]);
-                let title = "pseudo-label | uncertainty (blue 0 .. red 1) | exact world truth | error (green ok, red wrong); forward up";
-                png::save_atomic(
-                    &png::with_legend(&side, &png::class_legend(), title),
-                    &seq_dir.join(format!("frame_{k:06}.png")),
-                )?;
+impl ImageSegmenter {
+    /// The segmenter a run asks for; the network is trained here on the `train_*` recordings
+    /// under `recordings` (its report goes to `out/segmentation.json`).
+    pub fn build(kind: SegmenterKind, noise: f32, seg_steps: usize, recordings: &Path, out: &Path) -> Result<Self> {
+        anyhow::ensure!((0.0..=1.0).contains(&noise), "noise {noise}: must be in [0, 1]");
+        Ok(match kind {
+            SegmenterKind::Exact => ImageSegmenter::Oracle(Segmenter::Exact),
+            SegmenterKind::Oracle => ImageSegmenter::Oracle(Segmenter::NoisyOracle { noise, seed: 1 }),
+            SegmenterKind::Network => {
+                let cfg = SegTrainConfig {
+                    steps: seg_steps,
+                    ..SegTrainConfig::lean()
+                };
+                let (seg, report) = train_network(recordings, out, cfg)?;
+                println!(
+                    "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {}% (accuracy {}%), \
+                     colour classifier mIoU {}% (accuracy {}%)",
+                    report.training_images,
+                    report.training_secs,
+                    report.first_loss,
+                    report.last_loss,
+                    pct(report.held_out_mean_iou),
+                    pct(report.held_out_accuracy),
+                    pct(report.colour_classifier_mean_iou),
+                    pct(report.colour_classifier_accuracy)
+                );
+                seg
             }
-        }
-        let report = audit.report();
-        png::save_atomic(&reliability_plot(&report), &seq_dir.join("reliability.png"))?;
-        results.push(SequenceAudit {
-            sequence: name,
-            frames: frames.len(),
-            reference_frames_per_s: rate,
-            audit: report,
-        });
+        })
     }
-    png::write_atomic(&out.join("audit.json"), &serde_json::to_string_pretty(&results)?)?;
-    Ok(results)
-}
-
-/// Error rate per uncertainty bin as bars, with the cell count written over each.
-fn reliability_plot(report: &AuditReport) -> RgbImage {
-    let (w, h, margin) = (520u32, 300u32, 40u32);
-    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
-    let bins = report.reliability.len() as u32;
-    let bar_w = (w - 2 * margin) / bins;
-    for (b, (_, cells, rate)) in report.reliability.iter().enumerate() {
-        let Some(rate) = rate else { continue };
-        let height = (rate * (h - 2 * margin) as f64) as u32;
-        for x in 0..bar_w - 4 {
-            for y in 0..height {
-                img.put_pixel(margin + b as u32 * bar_w + x, h - margin - y, Rgb([200, 60, 60]));
-            }
-        }
-        png::draw_text(
-            &mut img,
-            margin + b as u32 * bar_w,
-            h - margin - height - 10,
-            &format!("{}", cells),
-            1,
-            [0, 0, 0],
-        );
-    }
-    for x in margin..w - margin {
-        img.put_pixel(x, h - margin, Rgb([0, 0, 0]));
-    }
-    png::draw_text(
-        &mut img,
-        margin,
-        8,
-        "pseudo-label error rate per uncertainty bin (0 .. 1)",
-        1,
-        [0, 0, 0],
-    );
-    png::draw_text(&mut img, margin, h - margin + 10, "u = 0", 1, [0, 0, 0]);
-    png::draw_text(&mut img, w - margin - 40, h - margin + 10, "u = 1", 1, [0, 0, 0]);
-    if let Some(a) = report.uncertainty_auroc {
-        png::draw_text(
-            &mut img,
-            margin,
-            22,
-            &format!("AUROC of u for errors: {a:.3}"),
-            1,
-            [0, 0, 0],
-        );
-    }
-    img
-}
-
-pub fn print(results: &[SequenceAudit], out: &Path) {
-    let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{:.1}", 100.0 * v));
-    println!(
-        "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8}",
-        "sequence", "frames", "acc/agg %", "mIoU/agg", "acc/world", "mIoU/world", "AUROC", "ref fr/s"
-    );
-    for r in results {
-        let a = &r.audit;
-        println!(
-            "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>7} {:>8.0}",
-            r.sequence,
-            r.frames,
-            pct(a.accuracy_vs_exact_aggregated),
-            pct(a.mean_iou_vs_exact_aggregated),
-            pct(a.accuracy_vs_world),
-            pct(a.mean_iou_vs_world),
-            a.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
-            r.reference_frames_per_s
-        );
-    }
-    println!("wrote {}/audit.json and per-sequence PNGs", out.display());
 }

@@ -1,4 +1,4 @@
-//! `ufo-bench simulate`: every sequence of a scenario, recorded as MCAP (and optionally in the
+//! Simulation: every sequence of a scenario, recorded as MCAP (and optionally in the
 //! RELLIS-3D layout), with a progress bar and a summary.
 
 use std::path::Path;
@@ -12,7 +12,7 @@ use sim::record::mcap::Recorder;
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
 
-use crate::png;
+use crate::report::{Latency, latency, png};
 
 /// One sequence's summary.
 #[derive(Debug, Serialize)]
@@ -37,7 +37,7 @@ pub struct SimulateSummary {
     pub frames_per_s: f64,
     pub world_secs: f64,
     /// Per frame: LiDAR scan, camera render, exact BEV truth.
-    pub latency: Vec<crate::cmd_train::Latency>,
+    pub latency: Vec<Latency>,
 }
 
 pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSummary> {
@@ -144,9 +144,9 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     let seconds = sense_start.elapsed().as_secs_f64();
     let [lidar, camera, truth] = times;
     let latency = vec![
-        crate::cmd_train::latency("LiDAR scan", lidar),
-        crate::cmd_train::latency("camera render", camera),
-        crate::cmd_train::latency("BEV truth", truth),
+        latency("LiDAR scan", lidar),
+        latency("camera render", camera),
+        latency("BEV truth", truth),
     ];
     let summary = SimulateSummary {
         scenario: scenario.name.clone(),
@@ -160,22 +160,4 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     };
     png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
-}
-
-pub fn print(s: &SimulateSummary, out: &Path) {
-    println!(
-        "simulated '{}': {} frames in {:.1} s ({:.1} frames/s: physics + LiDAR + camera + truth + recording; world {:.1} s) on {}",
-        s.scenario, s.frames, s.seconds, s.frames_per_s, s.world_secs, s.adapter
-    );
-    println!(
-        "{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}",
-        "sequence", "role", "frames", "path m", "max error m", "wheels"
-    );
-    for q in &s.sequences {
-        println!(
-            "{:<10} {:<6} {:>7} {:>9.1} {:>13.2} {:>7}",
-            q.name, q.role, q.frames, q.path_length_m, q.max_path_error_m, q.min_wheels_in_contact
-        );
-    }
-    println!("wrote {}/sequences/*.mcap and simulate.json", out.display());
 }

@@ -1,0 +1,17 @@
+//! The harness as a library: the pipeline's stages, sweeps and reports. The `ufo-bench` binary
+//! (`main.rs`) parses the command line, calls these and prints.
+//!
+//! # Layout (the data flow)
+//! - [`inspect`]: a scenario's world as PNGs, one scan and one camera frame;
+//! - [`pipeline`]: simulate -> segmenter and pseudo-labels -> split (image features) -> train ->
+//!   predict and score; [`pipeline::run`] and [`pipeline::ablate`] compose them;
+//! - [`sweep`]: grids of runs, their table, plots and gates;
+//! - [`report`]: PNG maps and charts, tables, terminal summaries;
+//! - [`options`]: the run options and their defaults, shared by the CLI and sweep files.
+
+pub mod inspect;
+pub mod options;
+pub mod pipeline;
+pub mod progress;
+pub mod report;
+pub mod sweep;

@@ -1,0 +1,216 @@
+//! The options of a run, with their defaults in one place: the command line (clap) and sweep
+//! files (serde) share [`RunOptions`] and its `Default`.
+
+use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
+use sim::scenario::PipelinePreset;
+use ufo::nn::fusion::Variant;
+
+/// Where the pseudo-labels and the image features come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SegmenterKind {
+    /// The segmentation network, trained here on the `train_*` recordings.
+    Network,
+    /// The exact label image with a confusion model (`--noise`).
+    Oracle,
+    /// The exact label image.
+    Exact,
+}
+
+impl std::fmt::Display for SegmenterKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl SegmenterKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            SegmenterKind::Network => "network",
+            SegmenterKind::Oracle => "oracle",
+            SegmenterKind::Exact => "exact",
+        }
+    }
+}
+
+/// Which recordings a command reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    /// The held-out `eval_*` recordings.
+    Eval,
+    /// The `train_*` recordings (to see the generalisation gap).
+    Train,
+}
+
+impl Split {
+    /// The file-name prefix of the split's recordings.
+    pub fn prefix(self) -> &'static str {
+        match self {
+            Split::Eval => "eval",
+            Split::Train => "train",
+        }
+    }
+}
+
+/// A network variant on the command line (`ufo` knows nothing of clap).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum VariantArg {
+    Ufo,
+    LidarOnly,
+    EarlyFusion,
+    NoAttention,
+    NoMultiscale,
+}
+
+impl From<VariantArg> for Variant {
+    fn from(v: VariantArg) -> Variant {
+        match v {
+            VariantArg::Ufo => Variant::Ufo,
+            VariantArg::LidarOnly => Variant::LidarOnly,
+            VariantArg::EarlyFusion => Variant::EarlyFusion,
+            VariantArg::NoAttention => Variant::NoAttention,
+            VariantArg::NoMultiscale => Variant::NoMultiscale,
+        }
+    }
+}
+
+/// A pipeline preset on the command line (`sim` knows nothing of clap).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PresetArg {
+    Paper,
+    Lean,
+    Ci,
+}
+
+impl From<PresetArg> for PipelinePreset {
+    fn from(p: PresetArg) -> PipelinePreset {
+        match p {
+            PresetArg::Paper => PipelinePreset::Paper,
+            PresetArg::Lean => PipelinePreset::Lean,
+            PresetArg::Ci => PipelinePreset::Ci,
+        }
+    }
+}
+
+/// Parses an integer >= 1 (strides, steps).
+pub fn at_least_one(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(v) if v >= 1 => Ok(v),
+        Ok(v) => Err(format!("{v} is below 1")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Parses a share in [0, 1].
+pub fn unit_interval(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is outside [0, 1]")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+/// Options of `run`, `ablate` and sweep cells (a sweep file's `[run]` table and its `run.*`
+/// axes set the same fields).
+#[derive(clap::Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunOptions {
+    /// Segmenter of the pseudo-labels and source of image features.
+    #[arg(long, value_enum, default_value_t = RunOptions::default().segmenter)]
+    pub segmenter: SegmenterKind,
+    /// Noise of the oracle segmenter, in [0, 1].
+    #[arg(long, value_parser = unit_interval, default_value_t = RunOptions::default().noise)]
+    pub noise: f32,
+    /// Training steps of the segmentation network.
+    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().seg_steps)]
+    pub seg_steps: usize,
+    /// Fusion-network epochs. 1 by default so that the default scenario finishes in about
+    /// 10 minutes on 2 cores; the paper trains 30.
+    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().epochs)]
+    pub epochs: usize,
+    /// Train on every n-th frame of the training sequences.
+    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().train_stride)]
+    pub train_stride: usize,
+    /// Predict every n-th frame of the evaluation sequences.
+    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().eval_stride)]
+    pub eval_stride: usize,
+}
+
+impl Default for RunOptions {
+    fn default() -> RunOptions {
+        RunOptions {
+            segmenter: SegmenterKind::Network,
+            noise: 0.2,
+            seg_steps: 300,
+            epochs: 1,
+            train_stride: 12,
+            eval_stride: 3,
+        }
+    }
+}
+
+impl RunOptions {
+    /// Checks what serde cannot (a sweep file's values): strides and steps >= 1, noise in [0, 1].
+    pub fn check(&self) -> Result<(), String> {
+        let mut errors = Vec::new();
+        for (field, v) in [
+            ("seg_steps", self.seg_steps),
+            ("epochs", self.epochs),
+            ("train_stride", self.train_stride),
+            ("eval_stride", self.eval_stride),
+        ] {
+            if v < 1 {
+                errors.push(format!("run.{field} = {v}: must be >= 1"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.noise) {
+            errors.push(format!("run.noise = {}: must be in [0, 1]", self.noise));
+        }
+        if errors.is_empty() {
+            Ok(())
+        } else {
+            Err(errors.join("; "))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parsers_reject_what_a_run_cannot_use() {
+        assert_eq!(at_least_one("3"), Ok(3));
+        assert!(at_least_one("0").is_err());
+        assert!(at_least_one("-1").is_err());
+        assert_eq!(unit_interval("0.25"), Ok(0.25));
+        assert!(unit_interval("1.5").is_err());
+        assert!(unit_interval("nan").is_err());
+    }
+
+    #[test]
+    fn serde_and_clap_share_the_defaults() {
+        let from_toml: RunOptions = toml::from_str("").expect("empty table");
+        assert_eq!(from_toml, RunOptions::default());
+        let partial: RunOptions = toml::from_str("segmenter = \"oracle\"\nepochs = 2").expect("partial table");
+        assert_eq!(partial.segmenter, SegmenterKind::Oracle);
+        assert_eq!(partial.epochs, 2);
+        assert_eq!(partial.train_stride, RunOptions::default().train_stride);
+        assert!(
+            toml::from_str::<RunOptions>("epoch = 2").is_err(),
+            "unknown fields are errors"
+        );
+        let bad = RunOptions {
+            train_stride: 0,
+            noise: 2.0,
+            ..RunOptions::default()
+        };
+        let message = bad.check().expect_err("invalid");
+        assert!(
+            message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),
+            "{message}"
+        );
+    }
+}

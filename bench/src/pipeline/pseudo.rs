@@ -1,0 +1,109 @@
+//! Pseudo-labels of recordings (Eq. 1-4): segment, project, aggregate; their files, PNGs and
+//! the audit against the exact aggregated truth and the exact world truth.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use parry3d::math::Pose;
+use serde::Serialize;
+use sim::{BevGrid, UNKNOWN_LABEL};
+use ufo::pseudo::aggregate::{LabelledPoints, PseudoConfig, aggregate_all, label_points, label_points_exact};
+use ufo::pseudo::audit::{Audit, AuditReport};
+
+use crate::pipeline::recordings::recordings;
+use crate::pipeline::segmenter::ImageSegmenter;
+use crate::report::{plot, png};
+
+#[derive(Debug, Serialize)]
+pub struct SequenceAudit {
+    pub sequence: String,
+    pub frames: usize,
+    pub reference_frames_per_s: f64,
+    pub audit: AuditReport,
+}
+
+pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    segmenter.save(out)?;
+    let mut results = Vec::new();
+    for file in recordings(input)? {
+        let name = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        eprintln!("reading {}...", file.display());
+        let frames = sim::record::mcap::read(&file)?;
+        anyhow::ensure!(!frames.is_empty(), "{}: no frames", file.display());
+        let grid = grid
+            .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
+            .unwrap_or(BevGrid::paper_crop(0.2));
+        let cfg = PseudoConfig::paper(grid);
+        let bar = ProgressBar::new(frames.len() as u64);
+        bar.set_style(
+            ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
+                .expect("template"),
+        );
+        bar.set_message(name.clone());
+        let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
+        let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
+        for f in &frames {
+            let seg = segmenter.segment(f);
+            points.push(label_points(f, &cfg, &seg));
+            exact_points.push(label_points_exact(f, &cfg));
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+        let start = Instant::now();
+        let pseudo = aggregate_all(&cfg, &points, &poses);
+        let rate = frames.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        let exact = aggregate_all(&cfg, &exact_points, &poses);
+        let mut audit = Audit::default();
+        let seq_dir = out.join(&name);
+        std::fs::create_dir_all(&seq_dir)?;
+        ufo::pseudo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
+        for (k, f) in frames.iter().enumerate() {
+            let Some(truth) = &f.bev_truth else { continue };
+            anyhow::ensure!(
+                truth.grid == grid,
+                "{}: frame {k}: the recorded truth grid differs from the pseudo-label grid",
+                file.display()
+            );
+            audit.add(&pseudo[k], &exact[k], &truth.labels);
+            if k % 25 == 0 {
+                // Pseudo-label, uncertainty, exact truth, error map, side by side.
+                let p = &pseudo[k];
+                let u = png::bev_map(&grid, |i| {
+                    if p.labels[i] == UNKNOWN_LABEL {
+                        [255, 255, 255]
+                    } else {
+                        png::turbo(p.uncertainty[i])
+                    }
+                });
+                let side = png::side_by_side(&[
+                    png::bev_classes(&grid, &p.labels),
+                    u,
+                    png::bev_classes(&grid, &truth.labels),
+                    png::bev_errors(&grid, &p.labels, &truth.labels),
+                ]);
+                let title = "pseudo-label | uncertainty (blue 0 .. red 1) | exact world truth | error (green ok, red wrong); forward up";
+                png::save_atomic(
+                    &png::with_legend(&side, &png::class_legend(), title),
+                    &seq_dir.join(format!("frame_{k:06}.png")),
+                )?;
+            }
+        }
+        let report = audit.report();
+        png::save_atomic(&plot::reliability_plot(&report), &seq_dir.join("reliability.png"))?;
+        results.push(SequenceAudit {
+            sequence: name,
+            frames: frames.len(),
+            reference_frames_per_s: rate,
+            audit: report,
+        });
+    }
+    png::write_atomic(&out.join("audit.json"), &serde_json::to_string_pretty(&results)?)?;
+    Ok(results)
+}

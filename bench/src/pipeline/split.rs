@@ -1,0 +1,88 @@
+//! The frames of a split (training or evaluation recordings): the network's input, the frame's
+//! pseudo-labels and its exact world truth.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use sim::BevGrid;
+use ufo::train::TrainSample;
+use ufo::voxel::ScanInput;
+
+use crate::pipeline::recordings::recordings;
+use crate::pipeline::segmenter::ImageSegmenter;
+use crate::progress::bar;
+
+/// One frame of a split: the network's input, its pseudo-labels, the exact world truth.
+pub struct SplitFrame {
+    pub sequence: String,
+    pub index: usize,
+    pub sample: TrainSample,
+    pub exact: Option<Vec<u8>>,
+    /// Time of the segmenter's image features for this frame, milliseconds.
+    pub features_ms: f64,
+}
+
+/// Frames of the recordings whose name starts with `prefix`, every `stride`-th, with the
+/// pseudo-labels of `labels/SEQUENCE/labels.safetensors`.
+pub fn load_split(
+    input: &Path,
+    labels: &Path,
+    seg: &ImageSegmenter,
+    prefix: &str,
+    stride: usize,
+) -> Result<(BevGrid, Vec<SplitFrame>)> {
+    let files: Vec<PathBuf> = recordings(input)?
+        .into_iter()
+        .filter(|p| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with(prefix)))
+        .collect();
+    anyhow::ensure!(!files.is_empty(), "{}: no {prefix}_* recordings", input.display());
+    let mut grid = None;
+    let mut out = Vec::new();
+    for file in files {
+        let name = file
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let label_path = labels.join(&name).join("labels.safetensors");
+        let (g, pseudo) = ufo::pseudo::labels::load(&label_path)
+            .with_context(|| "run `ufo-bench pseudo-label` on these recordings first")?;
+        anyhow::ensure!(
+            grid.is_none_or(|x| x == g),
+            "{}: grid differs from the other sequences'",
+            label_path.display()
+        );
+        grid = Some(g);
+        let frames = sim::record::mcap::read(&file)?;
+        anyhow::ensure!(
+            frames.len() == pseudo.len(),
+            "{}: {} frames of labels for {} recorded frames",
+            label_path.display(),
+            pseudo.len(),
+            frames.len()
+        );
+        let b = bar(frames.len().div_ceil(stride.max(1)), "features");
+        b.set_message(name.clone());
+        for (k, f) in frames.iter().enumerate().step_by(stride.max(1)) {
+            let t = Instant::now();
+            let features = seg.features(f);
+            let features_ms = t.elapsed().as_secs_f64() * 1e3;
+            let scan = ScanInput::from_frame(f, features);
+            let p = &pseudo[k];
+            out.push(SplitFrame {
+                sequence: name.clone(),
+                index: k,
+                sample: TrainSample {
+                    scan,
+                    labels: p.labels.clone(),
+                    uncertainty: p.uncertainty.clone(),
+                },
+                exact: f.bev_truth.as_ref().map(|t| t.labels.clone()),
+                features_ms,
+            });
+            b.inc(1);
+        }
+        b.finish_and_clear();
+    }
+    Ok((grid.expect("at least one sequence"), out))
+}

@@ -1,0 +1,8 @@
+//! What a person reads: PNG maps and charts, Markdown tables.
+
+pub mod console;
+pub mod plot;
+pub mod png;
+pub mod table;
+
+pub use table::{Latency, latency, pct};

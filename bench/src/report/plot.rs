@@ -1,0 +1,136 @@
+//! Charts drawn by hand into PNGs (no plotting crate is needed for bars and lines): the
+//! reliability plot of the pseudo-label audit and the line charts of sweeps.
+
+use image::{Rgb, RgbImage};
+use ufo::pseudo::audit::AuditReport;
+
+use crate::report::png;
+
+/// Error rate per uncertainty bin as bars, with the cell count written over each.
+pub fn reliability_plot(report: &AuditReport) -> RgbImage {
+    let (w, h, margin) = (520u32, 300u32, 40u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    let bins = report.reliability.len() as u32;
+    let bar_w = (w - 2 * margin) / bins;
+    for (b, (_, cells, rate)) in report.reliability.iter().enumerate() {
+        let Some(rate) = rate else { continue };
+        let height = (rate * (h - 2 * margin) as f64) as u32;
+        for x in 0..bar_w - 4 {
+            for y in 0..height {
+                img.put_pixel(margin + b as u32 * bar_w + x, h - margin - y, Rgb([200, 60, 60]));
+            }
+        }
+        png::draw_text(
+            &mut img,
+            margin + b as u32 * bar_w,
+            h - margin - height - 10,
+            &format!("{}", cells),
+            1,
+            [0, 0, 0],
+        );
+    }
+    for x in margin..w - margin {
+        img.put_pixel(x, h - margin, Rgb([0, 0, 0]));
+    }
+    png::draw_text(
+        &mut img,
+        margin,
+        8,
+        "pseudo-label error rate per uncertainty bin (0 .. 1)",
+        1,
+        [0, 0, 0],
+    );
+    png::draw_text(&mut img, margin, h - margin + 10, "u = 0", 1, [0, 0, 0]);
+    png::draw_text(&mut img, w - margin - 40, h - margin + 10, "u = 1", 1, [0, 0, 0]);
+    if let Some(a) = report.uncertainty_auroc {
+        png::draw_text(
+            &mut img,
+            margin,
+            22,
+            &format!("AUROC of u for errors: {a:.3}"),
+            1,
+            [0, 0, 0],
+        );
+    }
+    img
+}
+
+/// One line of a chart: its legend, colour and a y per x position (gaps where `None`).
+#[derive(Clone, Debug)]
+pub struct Line {
+    pub name: String,
+    pub colour: [u8; 3],
+    pub ys: Vec<Option<f64>>,
+}
+
+/// A line chart written by hand (no plotting crate is needed for this): y from 0 to 1, one
+/// x position per axis value, a legend underneath.
+pub fn plot(title: &str, xs: &[String], lines: &[Line]) -> RgbImage {
+    let (w, h, left, top, plot_w, plot_h) = (640u32, 420u32, 60u32, 30u32, 540u32, 260u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    png::draw_text(&mut img, 10, 8, title, 1, [0, 0, 0]);
+    let grey = Rgb([200, 200, 200]);
+    for k in 0..=5 {
+        let y = top + plot_h - k * plot_h / 5;
+        for x in left..left + plot_w {
+            img.put_pixel(x, y, grey);
+        }
+        png::draw_text(
+            &mut img,
+            10,
+            y.saturating_sub(4),
+            &format!("{:.1}", k as f64 / 5.0),
+            1,
+            [0, 0, 0],
+        );
+    }
+    let n = xs.len().max(1);
+    let xpos = |i: usize| {
+        left + if n == 1 {
+            plot_w / 2
+        } else {
+            i as u32 * plot_w / (n as u32 - 1)
+        }
+    };
+    for (i, x) in xs.iter().enumerate() {
+        png::draw_text(&mut img, xpos(i).saturating_sub(8), top + plot_h + 8, x, 1, [0, 0, 0]);
+    }
+    let ypos = |v: f64| top + plot_h - (v.clamp(0.0, 1.0) * plot_h as f64) as u32;
+    for (li, Line { name, colour, ys }) in lines.iter().enumerate() {
+        let pts: Vec<(u32, u32)> = ys
+            .iter()
+            .enumerate()
+            .filter_map(|(i, v)| v.map(|v| (xpos(i), ypos(v))))
+            .collect();
+        for p in &pts {
+            for dx in 0..5 {
+                for dy in 0..5 {
+                    img.put_pixel(
+                        (p.0 + dx).saturating_sub(2).min(w - 1),
+                        (p.1 + dy).saturating_sub(2).min(h - 1),
+                        Rgb(*colour),
+                    );
+                }
+            }
+        }
+        for seg in pts.windows(2) {
+            let (a, b) = (seg[0], seg[1]);
+            let steps = (b.0 as i64 - a.0 as i64)
+                .abs()
+                .max((b.1 as i64 - a.1 as i64).abs())
+                .max(1);
+            for s in 0..=steps {
+                let x = a.0 as f64 + (b.0 as f64 - a.0 as f64) * s as f64 / steps as f64;
+                let y = a.1 as f64 + (b.1 as f64 - a.1 as f64) * s as f64 / steps as f64;
+                img.put_pixel(x as u32, y as u32, Rgb(*colour));
+                img.put_pixel(x as u32, (y as u32 + 1).min(h - 1), Rgb(*colour));
+            }
+        }
+        let ly = top + plot_h + 30 + li as u32 * 14;
+        for x in left..left + 20 {
+            img.put_pixel(x, ly + 3, Rgb(*colour));
+        }
+        png::draw_text(&mut img, left + 26, ly, name, 1, [0, 0, 0]);
+    }
+    img
+}

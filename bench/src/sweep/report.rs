@@ -1,0 +1,111 @@
+//! The sweep's table, CSV and plots.
+
+use std::path::Path;
+
+use anyhow::Result;
+
+use crate::report::plot::{Line, plot};
+use crate::report::{pct, png};
+use crate::sweep::file::{Cell, SweepFile, value_text};
+
+/// Writes `sweep.md`, `sweep.csv` and `plot_FIELD_{pseudo,exact}.png`, and prints the table.
+pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
+    let fields: Vec<&str> = sweep.axes.iter().map(|a| a.field.as_str()).collect();
+    let methods: Vec<String> = cells
+        .first()
+        .map(|c| c.methods.iter().map(|m| m.method.clone()).collect())
+        .unwrap_or_default();
+    let mut md = format!("| {} |", fields.join(" | "));
+    let mut csv = fields.join(",");
+    for m in &methods {
+        md.push_str(&format!(
+            " {m} mIoU pseudo | {m} Acc pseudo | {m} mIoU exact | {m} Acc exact |"
+        ));
+        csv.push_str(&format!(",{m}_miou_pseudo,{m}_acc_pseudo,{m}_miou_exact,{m}_acc_exact"));
+    }
+    md.push_str(" pseudo-label Acc | pseudo-label mIoU |\n|");
+    csv.push_str(",pseudo_acc,pseudo_miou\n");
+    md.push_str(&"---|".repeat(fields.len() + 4 * methods.len() + 2));
+    md.push('\n');
+    let num = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
+    for c in cells {
+        md.push_str(&format!("| {} |", c.values.join(" | ")));
+        csv.push_str(&c.values.join(","));
+        for m in &c.methods {
+            md.push_str(&format!(
+                " {} | {} | {} | {} |",
+                pct(m.mean_iou_pseudo),
+                pct(m.accuracy_pseudo),
+                pct(m.mean_iou_exact),
+                pct(m.accuracy_exact)
+            ));
+            csv.push_str(&format!(
+                ",{},{},{},{}",
+                num(m.mean_iou_pseudo),
+                num(m.accuracy_pseudo),
+                num(m.mean_iou_exact),
+                num(m.accuracy_exact)
+            ));
+        }
+        md.push_str(&format!(" {} | {} |\n", pct(c.pseudo_accuracy), pct(c.pseudo_miou)));
+        csv.push_str(&format!(",{},{}\n", num(c.pseudo_accuracy), num(c.pseudo_miou)));
+    }
+    println!("{md}");
+    png::write_atomic(&out.join("sweep.md"), &md)?;
+    png::write_atomic(&out.join("sweep.csv"), &csv)?;
+    // One plot per axis and truth: mIoU against the axis value (mean over the other axes), a
+    // line per method and one for the pseudo-labels.
+    for (ai, axis) in sweep.axes.iter().enumerate() {
+        for (truth, exact) in [("pseudo", false), ("exact", true)] {
+            let mut lines: Vec<Line> = Vec::new();
+            let palette = [
+                [31, 119, 180],
+                [255, 127, 14],
+                [44, 160, 44],
+                [214, 39, 40],
+                [148, 103, 189],
+            ];
+            for (mi, m) in methods.iter().enumerate() {
+                let ys = (0..axis.values.len())
+                    .map(|vi| {
+                        let v: Vec<f64> = cells
+                            .iter()
+                            .filter(|c| c.values[ai] == value_text(&axis.values[vi]))
+                            .filter_map(|c| {
+                                c.methods
+                                    .get(mi)
+                                    .and_then(|x| if exact { x.mean_iou_exact } else { x.mean_iou_pseudo })
+                            })
+                            .collect();
+                        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                    })
+                    .collect();
+                lines.push(Line {
+                    name: format!("{m} mIoU"),
+                    colour: palette[mi % palette.len()],
+                    ys,
+                });
+            }
+            let ys = (0..axis.values.len())
+                .map(|vi| {
+                    let v: Vec<f64> = cells
+                        .iter()
+                        .filter(|c| c.values[ai] == value_text(&axis.values[vi]))
+                        .filter_map(|c| c.pseudo_miou)
+                        .collect();
+                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                })
+                .collect();
+            lines.push(Line {
+                name: "pseudo-labels mIoU (vs exact)".into(),
+                colour: [120, 120, 120],
+                ys,
+            });
+            let labels: Vec<String> = axis.values.iter().map(value_text).collect();
+            let img = plot(&format!("mIoU vs {} truth, by {}", truth, axis.field), &labels, &lines);
+            let file = format!("plot_{}_{truth}.png", axis.field.replace('.', "_"));
+            png::save_atomic(&img, &out.join(file))?;
+        }
+    }
+    Ok(())
+}
