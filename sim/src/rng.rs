@@ -4,13 +4,40 @@
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-/// SplitMix64 finaliser of `seed` and `salt`: a cheap, well-mixed 64-bit hash.
-pub fn mix(seed: u64, salt: u64) -> u64 {
-    let mut z = seed ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+/// SplitMix64's increment (the golden ratio in 64 bits).
+const GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// SplitMix64's output function: a bijective, well-mixed finaliser of a 64-bit value.
+pub fn finalise(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// A cheap, well-mixed 64-bit hash of `seed` and `salt`: SplitMix64's first output from the
+/// state `seed ^ salt * GAMMA`. The world, the sensors and the drive draw from it.
+pub fn mix(seed: u64, salt: u64) -> u64 {
+    finalise((seed ^ salt.wrapping_mul(GAMMA)).wrapping_add(GAMMA))
+}
+
+/// The same hash without SplitMix64's increment: `finalise(seed ^ salt * GAMMA)`. The training
+/// stream and the noisy oracle were seeded with it from the start; kept so that their figures
+/// stay reproducible.
+pub fn mix_unincremented(seed: u64, salt: u64) -> u64 {
+    finalise(seed ^ salt.wrapping_mul(GAMMA))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_two_hashes_differ_by_the_increment_only() {
+        assert_eq!(mix(3, 4), finalise((3 ^ 4u64.wrapping_mul(GAMMA)).wrapping_add(GAMMA)));
+        assert_eq!(mix_unincremented(3, 4), finalise(3 ^ 4u64.wrapping_mul(GAMMA)));
+        // Published SplitMix64 value: the first output of seed 0 is 0xE220A8397B1DCDAF.
+        assert_eq!(mix(0, 0), 0xE220_A839_7B1D_CDAF);
+    }
 }
 
 /// Named streams of the world generator.

@@ -2,6 +2,7 @@
 //! corrupts it with a confusion model (class confusions in blobs, boundary errors, scattered
 //! flips) so that sweeps can set segmentation quality directly.
 
+use sim::rng::mix_unincremented as hash;
 use sim::{Class, UNKNOWN_LABEL};
 
 /// How an image is segmented.
@@ -29,13 +30,6 @@ pub fn confusable(class: u8) -> u8 {
         None => return class,
     };
     c.index()
-}
-
-fn hash(seed: u64, a: u64) -> u64 {
-    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 fn unit(h: u64) -> f32 {

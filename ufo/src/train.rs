@@ -19,6 +19,7 @@ use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use sim::rng::mix_unincremented as mix;
 use sim::{Class, UNKNOWN_LABEL};
 
 use crate::nn::fusion::{FusionNet, Geometry, NetConfig};
@@ -160,13 +161,6 @@ pub fn weighted_cross_entropy(logits: Tensor<4>, targets: Tensor<4>, labelled: u
     (log_softmax(logits, 1) * targets).sum().neg() / labelled.max(1) as f32
 }
 
-fn mix(a: u64, b: u64) -> u64 {
-    let mut z = a ^ b.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
 /// The batch of a step: sample indices and their augmentations.
 pub fn batch_of(cfg: &TrainConfig, samples: usize, step: usize) -> Vec<(usize, Augment)> {
     let per_epoch = cfg.steps_per_epoch(samples);
@@ -211,13 +205,6 @@ pub fn prepare(
     (v, g, labels, unc)
 }
 
-/// Writes `bytes` to `path` through a temporary file and a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
-}
-
 /// Saves weights (safetensors) to `path`, atomically.
 pub fn save_weights<M: ModuleSnapshot>(model: &M, path: &Path) -> Result<(), TrainError> {
     let err = |message: String| TrainError::Checkpoint {
@@ -227,7 +214,7 @@ pub fn save_weights<M: ModuleSnapshot>(model: &M, path: &Path) -> Result<(), Tra
     let mut store = SafetensorsStore::from_bytes(None);
     model.save_into(&mut store).map_err(|e| err(format!("{e:?}")))?;
     let bytes = store.get_bytes().map_err(|e| err(format!("{e:?}")))?;
-    write_atomic(path, &bytes).map_err(|e| err(e.to_string()))
+    sim::fs::write_atomic(path, &bytes).map_err(|e| err(e.to_string()))
 }
 
 /// Loads weights saved by [`save_weights`] into a module of the same configuration.
@@ -301,7 +288,7 @@ pub fn train(
             losses: losses.to_vec(),
         };
         let path = dir.join("state.json");
-        write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(|e| {
+        sim::fs::write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(|e| {
             TrainError::Checkpoint {
                 path,
                 message: e.to_string(),

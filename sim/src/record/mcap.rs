@@ -121,7 +121,7 @@ impl Recorder {
     /// Starts a recording.
     pub fn create(path: &Path) -> Result<Recorder, RecordError> {
         let file = path.display().to_string();
-        let tmp = path.with_extension("mcap.tmp");
+        let tmp = crate::fs::temporary_path(path);
         let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io {
             file: tmp.display().to_string(),
             source,

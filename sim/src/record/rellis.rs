@@ -13,10 +13,11 @@
 use std::path::{Path, PathBuf};
 
 use image::{GrayImage, RgbImage};
-use parry3d::math::{Mat3, Pose, Rot3, Vector};
+use parry3d::math::Pose;
 
 use crate::class::{Class, UNKNOWN_LABEL};
 use crate::frame::Frame;
+use crate::pose::{from_rows_3x4, rows_3x4};
 use crate::record::mcap::RecordError;
 use crate::sensor::camera::model::CameraModel;
 use crate::sensor::camera::render::CameraFrame;
@@ -43,30 +44,12 @@ fn content(path: &Path, message: String) -> RecordError {
 
 /// Writes a file atomically (temporary name, then rename).
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RecordError> {
-    let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
-    ));
-    std::fs::write(&tmp, bytes).map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    crate::fs::write_atomic(path, bytes).map_err(io(path))
 }
 
-fn rows_3x4(p: &Pose) -> [f32; 12] {
-    let r = Mat3::from_quat(p.rotation);
-    let t = p.translation;
-    [
-        r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x, r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y, r.x_axis.z, r.y_axis.z,
-        r.z_axis.z, t.z,
-    ]
-}
-
-fn pose_from_3x4(v: &[f32]) -> Pose {
-    let m = Mat3::from_cols(
-        Vector::new(v[0], v[4], v[8]),
-        Vector::new(v[1], v[5], v[9]),
-        Vector::new(v[2], v[6], v[10]),
-    );
-    Pose::from_parts(Vector::new(v[3], v[7], v[11]), Rot3::from_mat3(&m).normalize())
+/// Writes a PNG atomically.
+fn save_png(path: &Path, save: impl FnOnce(&Path) -> image::ImageResult<()>) -> Result<(), RecordError> {
+    crate::fs::write_atomic_with(path, |tmp| save(tmp).map_err(std::io::Error::other)).map_err(io(path))
 }
 
 fn join(values: &[f32]) -> String {
@@ -97,19 +80,13 @@ pub fn export(dir: &Path, frames: &[Frame]) -> Result<(), RecordError> {
         write_atomic(&dir.join(BIN).join(format!("{name}.bin")), &bin)?;
         write_atomic(&dir.join(LABEL).join(format!("{name}.label")), &labels)?;
         let (w, h) = (f.image.width, f.image.height);
-        let save =
-            |path: PathBuf, result: Result<(), image::ImageError>| result.map_err(|e| content(&path, e.to_string()));
         let rgb = RgbImage::from_raw(w, h, f.image.rgb.clone()).ok_or_else(|| content(dir, "image size".into()))?;
         let path = dir.join(IMAGE).join(format!("{name}.png"));
-        let tmp = path.with_extension("png.tmp");
-        save(tmp.clone(), rgb.save_with_format(&tmp, image::ImageFormat::Png))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        save_png(&path, |tmp| rgb.save_with_format(tmp, image::ImageFormat::Png))?;
         let ids: Vec<u8> = f.image.label.iter().map(|&c| rellis_id(c) as u8).collect();
         let gray = GrayImage::from_raw(w, h, ids).ok_or_else(|| content(dir, "label size".into()))?;
         let path = dir.join(IMAGE_LABEL).join(format!("{name}.png"));
-        let tmp = path.with_extension("png.tmp");
-        save(tmp.clone(), gray.save_with_format(&tmp, image::ImageFormat::Png))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        save_png(&path, |tmp| gray.save_with_format(tmp, image::ImageFormat::Png))?;
         poses.push_str(&join(&rows_3x4(&f.world_from_lidar)));
         poses.push('\n');
     }
@@ -136,16 +113,13 @@ pub fn export(dir: &Path, frames: &[Frame]) -> Result<(), RecordError> {
     Ok(())
 }
 
-fn numbers(path: &Path, line: &str, expect: usize) -> Result<Vec<f32>, RecordError> {
+/// The `N` whitespace-separated numbers of a line.
+fn numbers<const N: usize>(path: &Path, line: &str) -> Result<[f32; N], RecordError> {
     let v: Result<Vec<f32>, _> = line.split_whitespace().map(str::parse::<f32>).collect();
     let v = v.map_err(|e| content(path, format!("'{line}': {e}")))?;
-    if v.len() != expect {
-        return Err(content(
-            path,
-            format!("'{line}' has {} numbers, expected {expect}", v.len()),
-        ));
-    }
-    Ok(v)
+    let n = v.len();
+    v.try_into()
+        .map_err(|_| content(path, format!("'{line}' has {n} numbers, expected {N}")))
 }
 
 fn sorted_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>, RecordError> {
@@ -170,18 +144,18 @@ pub fn import(dir: &Path, beams: usize, frame_rate_hz: f64) -> Result<Vec<Frame>
     let poses: Vec<Pose> = poses_text
         .lines()
         .filter(|l| !l.trim().is_empty())
-        .map(|l| numbers(&poses_path, l, 12).map(|v| pose_from_3x4(&v)))
+        .map(|l| numbers::<12>(&poses_path, l).map(|v| from_rows_3x4(&v)))
         .collect::<Result<_, _>>()?;
     let calib_path = dir.join("camera_info.txt");
     let calib_text = std::fs::read_to_string(&calib_path).map_err(io(&calib_path))?;
-    let k = numbers(&calib_path, calib_text.trim(), 4)?;
+    let k = numbers::<4>(&calib_path, calib_text.trim())?;
     let tr_path = dir.join("calib.txt");
     let tr_text = std::fs::read_to_string(&tr_path).map_err(io(&tr_path))?;
     let tr_line = tr_text
         .lines()
         .find_map(|l| l.strip_prefix("Tr:"))
         .ok_or_else(|| content(&tr_path, "no 'Tr:' line".into()))?;
-    let lidar_from_optical = pose_from_3x4(&numbers(&tr_path, tr_line, 12)?).inverse();
+    let lidar_from_optical = from_rows_3x4(&numbers::<12>(&tr_path, tr_line)?).inverse();
     let bins = sorted_files(&dir.join(BIN), &["bin"])?;
     let images = sorted_files(&dir.join(IMAGE), &["png", "jpg"])?;
     let label_images = sorted_files(&dir.join(IMAGE_LABEL), &["png"])?;

@@ -51,7 +51,7 @@ pub fn encode(grid: &BevGrid, frames: &[PseudoLabels]) -> Vec<u8> {
 
 /// Writes the file atomically.
 pub fn save(path: &Path, grid: &BevGrid, frames: &[PseudoLabels]) -> Result<(), LabelsError> {
-    crate::train::write_atomic(path, &encode(grid, frames)).map_err(|source| LabelsError::Io {
+    sim::fs::write_atomic(path, &encode(grid, frames)).map_err(|source| LabelsError::Io {
         path: path.to_path_buf(),
         source,
     })

@@ -1,5 +1,8 @@
 // The camera pass: one draw writes RGB, the exact class id and the metric depth.
 //
+// The CLASS_* and MAT_* constants are not declared here: `mesh::shader_constants` prepends
+// them, generated from `Class` and `mesh::material`, so the ids are defined once.
+//
 // Terrain vertices carry material 255: their class comes from the ground class texture at the
 // fragment's world position (nearest sample), so labels never depend on which vertex is the
 // provoking one. Object vertices carry their class and material, identical on the three
@@ -94,69 +97,69 @@ fn albedo(material: u32, w: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
     let mid = value_noise(p * 1.3 + 7.7);
     let hi = value_noise(p * 9.0);
     switch material {
-        case 1u: { // road: gravel, dusty in places (towards dirt)
+        case MAT_ROAD: { // road: gravel, dusty in places (towards dirt)
             let gravel = mix(vec3<f32>(0.42, 0.40, 0.37), vec3<f32>(0.55, 0.52, 0.47), mid);
             return mix(gravel, vec3<f32>(0.44, 0.35, 0.25), 0.5 * smoothstep(0.35, 0.8, lo)) * (0.85 + 0.3 * hi);
         }
-        case 2u: { // grass: several shades, dry patches
+        case MAT_GRASS: { // grass: several shades, dry patches
             let green = mix(vec3<f32>(0.16, 0.34, 0.08), vec3<f32>(0.30, 0.46, 0.14), lo);
             let dry = vec3<f32>(0.45, 0.44, 0.22);
             // Dry patches go straw and brown, close to dirt.
             return mix(green, dry, smoothstep(0.45, 0.8, mid) * 0.85) * (0.75 + 0.5 * hi);
         }
-        case 3u: { // dirt and mud
+        case MAT_DIRT: { // dirt and mud
             let dirt = vec3<f32>(0.44, 0.33, 0.22);
             let mud = vec3<f32>(0.28, 0.21, 0.15);
             let moss = vec3<f32>(0.30, 0.33, 0.16);
             let soil = mix(dirt, mud, smoothstep(0.4, 0.7, lo));
             return mix(soil, moss, 0.45 * smoothstep(0.55, 0.9, mid)) * (0.8 + 0.35 * mid) * (0.9 + 0.2 * hi);
         }
-        case 5u: { // rubble: grey-brown broken stone
+        case MAT_RUBBLE: { // rubble: grey-brown broken stone
             let stone = mix(vec3<f32>(0.40, 0.36, 0.31), vec3<f32>(0.52, 0.50, 0.47), value_noise(p * 4.0));
             // Earth between the stones, like dirt.
             return mix(stone, vec3<f32>(0.42, 0.32, 0.22), 0.4 * smoothstep(0.3, 0.7, mid)) * (0.7 + 0.5 * hi);
         }
-        case 6u: { // void: leaf litter and debris
+        case MAT_VOID: { // void: leaf litter and debris
             return mix(vec3<f32>(0.30, 0.24, 0.16), vec3<f32>(0.22, 0.20, 0.14), mid) * (0.8 + 0.3 * hi);
         }
-        case 10u: { // bark
+        case MAT_BARK: { // bark
             return vec3<f32>(0.30, 0.22, 0.15) * (0.7 + 0.5 * value_noise(vec2<f32>(atan2(n.y, n.x) * 6.0, w.z * 12.0)));
         }
-        case 11u: { // broadleaf crown
+        case MAT_LEAVES: { // broadleaf crown
             let v = value_noise(vec2<f32>(w.x * 3.0 + w.z * 2.0, w.y * 3.0 - w.z * 2.0));
             return mix(vec3<f32>(0.10, 0.28, 0.07), vec3<f32>(0.22, 0.42, 0.12), v) * (0.7 + 0.4 * hi);
         }
-        case 12u: { // needles
+        case MAT_NEEDLES: { // needles
             let v = value_noise(vec2<f32>(w.x * 5.0 + w.z * 3.0, w.y * 5.0));
             return mix(vec3<f32>(0.06, 0.20, 0.08), vec3<f32>(0.12, 0.30, 0.12), v);
         }
-        case 13u: { // bush leaves
+        case MAT_BUSH: { // bush leaves
             let v = value_noise(vec2<f32>(w.x * 6.0 + w.z * 4.0, w.y * 6.0 - w.z));
             return mix(vec3<f32>(0.14, 0.30, 0.08), vec3<f32>(0.26, 0.40, 0.10), v) * (0.75 + 0.4 * hi);
         }
-        case 14u: { // rock
+        case MAT_ROCK: { // rock
             return mix(vec3<f32>(0.45, 0.43, 0.40), vec3<f32>(0.58, 0.56, 0.52), value_noise(w.xy * 3.0 + w.z)) * (0.8 + 0.3 * hi);
         }
-        case 15u: { return vec3<f32>(0.36, 0.27, 0.18) * (0.8 + 0.3 * hi); } // log
-        case 16u: { return vec3<f32>(0.40, 0.32, 0.22); } // pole
-        case 17u: { return vec3<f32>(0.55, 0.45, 0.32) * (0.85 + 0.2 * hi); } // fence
-        case 18u: { return vec3<f32>(0.70, 0.66, 0.58); } // wall
-        case 19u: { return vec3<f32>(0.45, 0.18, 0.14); } // roof
-        case 20u: { return vec3<f32>(0.20, 0.25, 0.55); } // person: jacket
-        case 21u: { return vec3<f32>(0.65, 0.10, 0.08); } // vehicle paint
+        case MAT_LOG: { return vec3<f32>(0.36, 0.27, 0.18) * (0.8 + 0.3 * hi); } // log
+        case MAT_POLE: { return vec3<f32>(0.40, 0.32, 0.22); } // pole
+        case MAT_FENCE: { return vec3<f32>(0.55, 0.45, 0.32) * (0.85 + 0.2 * hi); } // fence
+        case MAT_WALL: { return vec3<f32>(0.70, 0.66, 0.58); } // wall
+        case MAT_ROOF: { return vec3<f32>(0.45, 0.18, 0.14); } // roof
+        case MAT_PERSON: { return vec3<f32>(0.20, 0.25, 0.55); } // person: jacket
+        case MAT_VEHICLE: { return vec3<f32>(0.65, 0.10, 0.08); } // vehicle paint
         default: { return vec3<f32>(0.5, 0.5, 0.5); }
     }
 }
 
 fn ground_material(class_id: u32) -> u32 {
     switch class_id {
-        case 0u: { return 6u; }
-        case 3u: { return 1u; }
-        case 4u: { return 2u; }
-        case 5u: { return 3u; }
-        case 6u: { return 4u; }
-        case 7u: { return 5u; }
-        default: { return 2u; }
+        case CLASS_VOID: { return MAT_VOID; }
+        case CLASS_ROAD: { return MAT_ROAD; }
+        case CLASS_GRASS: { return MAT_GRASS; }
+        case CLASS_DIRT: { return MAT_DIRT; }
+        case CLASS_PUDDLE: { return MAT_PUDDLE; }
+        case CLASS_RUBBLE: { return MAT_RUBBLE; }
+        default: { return MAT_GRASS; }
     }
 }
 
@@ -164,7 +167,7 @@ fn ground_material(class_id: u32) -> u32 {
 fn fs_main(in: VsOut) -> FsOut {
     var class_id = in.packed & 0xffu;
     var material = (in.packed >> 8u) & 0xffu;
-    if material == 255u {
+    if material == MAT_TERRAIN {
         // Terrain: the class of the nearest ground sample.
         let g = vec2<f32>((in.world.x - frame.grid.x) / frame.grid.z, (in.world.y - frame.grid.y) / frame.grid.z);
         let ix = clamp(i32(floor(g.x + 0.5)), 0, i32(frame.grid.w) - 1);
@@ -178,7 +181,7 @@ fn fs_main(in: VsOut) -> FsOut {
         n = -n;
     }
     var color: vec3<f32>;
-    if material == 4u {
+    if material == MAT_PUDDLE {
         // Puddle: the sky reflected, Fresnel-weighted over dark water, with ripples.
         let ripple = vec3<f32>(value_noise(in.world.xy * 6.0) - 0.5, value_noise(in.world.xy * 6.0 + 9.0) - 0.5, 8.0);
         let wn = normalize(ripple);
@@ -230,7 +233,7 @@ fn fs_sky(in: SkyOut) -> FsOut {
     let dir = normalize((frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz);
     var out: FsOut;
     out.rgb = vec4<f32>(sky_color(dir), 1.0);
-    out.class_id = 0u;
+    out.class_id = CLASS_VOID; // the sky
     out.depth = 0u;
     return out;
 }

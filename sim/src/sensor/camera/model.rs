@@ -60,16 +60,7 @@ impl CameraModel {
 
     /// T, the 4x4 extrinsic matrix of Eq. 1 (camera optical frame from LiDAR frame), row-major.
     pub fn t_4x4(&self) -> [[f32; 4]; 4] {
-        let optical_from_lidar = self.lidar_from_optical.inverse();
-        let r = Mat3::from_quat(optical_from_lidar.rotation);
-        let t = optical_from_lidar.translation;
-        let c = [r.x_axis, r.y_axis, r.z_axis];
-        [
-            [c[0].x, c[1].x, c[2].x, t.x],
-            [c[0].y, c[1].y, c[2].y, t.y],
-            [c[0].z, c[1].z, c[2].z, t.z],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
+        crate::pose::rows_4x4(&self.lidar_from_optical.inverse())
     }
 
     /// Eq. 1: projects a LiDAR-frame point with `K T P`. Returns continuous pixel coordinates

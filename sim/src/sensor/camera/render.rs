@@ -2,12 +2,13 @@
 //! and metric depth. On a machine without a GPU it runs on Mesa's software drivers (Vulkan
 //! llvmpipe from Debian's `mesa-vulkan-drivers`, or GL through EGL).
 
-use parry3d::math::{Mat3, Pose, Vector};
+use parry3d::math::{Pose, Vector};
 use wgpu::util::DeviceExt;
 
+use crate::pose::rows_4x4;
 use crate::sensor::camera::mesh::{
-    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles,
-    terrain_vertices,
+    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, shader_constants,
+    static_tiles, terrain_vertices,
 };
 use crate::sensor::camera::model::CameraModel;
 use crate::world::generate::World;
@@ -125,18 +126,6 @@ fn transpose(a: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
     m
 }
 
-/// A pose as a row-major 4x4 matrix.
-fn pose_rows(p: &Pose) -> [[f32; 4]; 4] {
-    let r = Mat3::from_quat(p.rotation);
-    let t = p.translation;
-    [
-        [r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x],
-        [r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y],
-        [r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-}
-
 impl CameraRenderer {
     /// Opens a graphics device and uploads the world's static geometry.
     /// `sun_elevation_deg` and `sun_azimuth_deg` place the sun.
@@ -176,7 +165,7 @@ impl CameraRenderer {
 
         let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some("camera.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(include_str!("camera.wgsl").into()),
+            source: wgpu::ShaderSource::Wgsl(format!("{}{}", shader_constants(), include_str!("camera.wgsl")).into()),
         });
         let uniform = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("frame"),
@@ -440,7 +429,7 @@ impl CameraRenderer {
         let m = &self.model;
         let (w, h) = (m.width_px, m.height_px);
         let world_from_camera = *world_from_lidar * m.lidar_from_optical;
-        let camera_from_world = pose_rows(&world_from_camera.inverse());
+        let camera_from_world = rows_4x4(&world_from_camera.inverse());
         let (a, b) = (FAR_M / (FAR_M - NEAR_M), -FAR_M * NEAR_M / (FAR_M - NEAR_M));
         let proj = [
             [2.0 * m.fx_px / w as f32, 0.0, 2.0 * m.cx_px / w as f32 - 1.0, 0.0],
@@ -449,7 +438,7 @@ impl CameraRenderer {
             [0.0, 0.0, 1.0, 0.0],
         ];
         let view_proj = transpose(&matmul(&proj, &camera_from_world));
-        let mut rot = pose_rows(&world_from_camera);
+        let mut rot = rows_4x4(&world_from_camera);
         rot[0][3] = 0.0;
         rot[1][3] = 0.0;
         rot[2][3] = 0.0;
