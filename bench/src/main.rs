@@ -185,7 +185,7 @@ fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::Train
         opt.variant.name(),
         s.frames,
         s.report.steps,
-        s.report.secs,
+        s.report.wall_s,
         losses.first().copied().unwrap_or(f32::NAN),
         losses.last().copied().unwrap_or(f32::NAN),
         out.display()
@@ -197,6 +197,7 @@ fn predict_command(recordings: &Path, labels: &Path, model: &Path, out: &Path, w
     let seg = ImageSegmenter::load(labels)?;
     let net = train::load_model(model)?;
     let (grid, frames) = split::load_split(recordings, labels, &seg, which.prefix(), 1)?;
+    train::check_model_fits(&net.config, &grid, &seg, model, labels)?;
     let s = predict::predict_on(&frames, &grid, &net, net.config.variant.name(), out)?;
     print!("{}", table::table(&[&s]));
     for l in &s.latency {

@@ -48,6 +48,29 @@ impl BevGrid {
         ((self.x_max_m - self.x_min_m) / self.cell_size_m).round() as usize
     }
 
+    /// Checks what a grid read from a file must satisfy: finite bounds, a positive cell size,
+    /// at least one cell and at most 2^26 of them.
+    pub fn check(&self) -> Result<(), String> {
+        let finite = [self.x_min_m, self.x_max_m, self.y_min_m, self.y_max_m, self.cell_size_m]
+            .iter()
+            .all(|v| v.is_finite());
+        if !finite || self.cell_size_m <= 0.0 {
+            return Err(format!(
+                "grid {self:?}: bounds and cell size must be finite, the cell size positive"
+            ));
+        }
+        let (rows, cols) = (
+            (self.x_max_m - self.x_min_m) / self.cell_size_m,
+            (self.y_max_m - self.y_min_m) / self.cell_size_m,
+        );
+        if rows.round() < 1.0 || cols.round() < 1.0 || rows as f64 * cols as f64 > (1u64 << 26) as f64 {
+            return Err(format!(
+                "grid {self:?}: {rows:.0} x {cols:.0} cells, expected 1 to 2^26"
+            ));
+        }
+        Ok(())
+    }
+
     /// Cells along y (W).
     pub fn cols(&self) -> usize {
         ((self.y_max_m - self.y_min_m) / self.cell_size_m).round() as usize
@@ -80,17 +103,17 @@ impl BevGrid {
     }
 }
 
-/// Exact BEV world truth for a LiDAR pose at time `t_secs`: for each cell, the class of the top
+/// Exact BEV world truth for a LiDAR pose at time `t_s`: for each cell, the class of the top
 /// surface of the column through the cell centre along the LiDAR's z axis, where it meets the
-/// ground (moving actors included at their pose at `t_secs`). Cells outside the world are
+/// ground (moving actors included at their pose at `t_s`). Cells outside the world are
 /// `UNKNOWN_LABEL`. Returns class indices, row-major.
-pub fn rasterize_truth(world: &World, world_from_lidar: &Pose, t_secs: f64, grid: &BevGrid) -> Vec<u8> {
+pub fn rasterize_truth(world: &World, world_from_lidar: &Pose, t_s: f64, grid: &BevGrid) -> Vec<u8> {
     let (rows, cols) = (grid.rows(), grid.cols());
     let axis = world_from_lidar.rotation * Vector::Z;
     // Actors at this time, with their world boxes.
     let actors: Vec<(Pose, Aabb, usize)> = (0..world.actors.len())
         .map(|k| {
-            let pose = world.actor_pose(k, t_secs);
+            let pose = world.actor_pose(k, t_s);
             (pose, world.actors[k].object.shape.compute_aabb(&pose), k)
         })
         .collect();

@@ -41,9 +41,9 @@ pub struct FramePose {
     /// Simulated time of the frame (start of the LiDAR sweep), seconds.
     pub stamp_s: f64,
     /// Exact pose of the vehicle body.
-    pub world_from_base: Pose,
+    pub exact_world_from_base: Pose,
     /// Exact pose of the LiDAR.
-    pub world_from_lidar: Pose,
+    pub exact_world_from_lidar: Pose,
     /// The LiDAR pose as a SLAM system reports it (exact when the scenario sets no drift).
     pub slam_world_from_lidar: Pose,
 }
@@ -67,8 +67,8 @@ pub struct Drive {
 
 impl Drive {
     /// Exact body pose at any time within the drive (interpolated between physics steps).
-    pub fn world_from_base_at(&self, t_secs: f64) -> Pose {
-        let k = self.steps.partition_point(|s| s.0 <= t_secs);
+    pub fn world_from_base_at(&self, t_s: f64) -> Pose {
+        let k = self.steps.partition_point(|s| s.0 <= t_s);
         if k == 0 {
             return self.steps[0].1;
         }
@@ -76,7 +76,7 @@ impl Drive {
             return self.steps[self.steps.len() - 1].1;
         }
         let ((t0, a), (t1, b)) = (self.steps[k - 1], self.steps[k]);
-        let u = ((t_secs - t0) / (t1 - t0).max(1e-9)) as f32;
+        let u = ((t_s - t0) / (t1 - t0).max(1e-9)) as f32;
         Pose::from_parts(a.translation.lerp(b.translation, u), a.rotation.slerp(b.rotation, u))
     }
 }
@@ -235,8 +235,8 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
         );
         out.frames.push(FramePose {
             stamp_s,
-            world_from_base,
-            world_from_lidar,
+            exact_world_from_base: world_from_base,
+            exact_world_from_lidar: world_from_lidar,
             slam_world_from_lidar: drift * world_from_lidar,
         });
     }

@@ -24,7 +24,7 @@ pub struct Frame {
     /// Simulated (or recorded) time of the scan's start, seconds.
     pub stamp_s: f64,
     /// The LiDAR pose as SLAM reports it: what the pipeline aggregates with.
-    pub world_from_lidar: Pose,
+    pub slam_world_from_lidar: Pose,
     /// The exact LiDAR pose (simulator only).
     pub exact_world_from_lidar: Option<Pose>,
     /// The scan, every ray, RELLIS-3D order.

@@ -72,16 +72,16 @@ impl<'w> Simulator<'w> {
         let t1 = std::time::Instant::now();
         let image = self
             .renderer
-            .render(self.world, &poses.world_from_lidar, poses.stamp_s)?;
+            .render(self.world, &poses.exact_world_from_lidar, poses.stamp_s)?;
         let t2 = std::time::Instant::now();
-        let labels = rasterize_truth(self.world, &poses.world_from_lidar, poses.stamp_s, &self.grid);
+        let labels = rasterize_truth(self.world, &poses.exact_world_from_lidar, poses.stamp_s, &self.grid);
         let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
         self.last_times_ms = [ms(t0, t1), ms(t1, t2), ms(t2, std::time::Instant::now())];
         Ok(Frame {
             index: index as u32,
             stamp_s: poses.stamp_s,
-            world_from_lidar: poses.slam_world_from_lidar,
-            exact_world_from_lidar: Some(poses.world_from_lidar),
+            slam_world_from_lidar: poses.slam_world_from_lidar,
+            exact_world_from_lidar: Some(poses.exact_world_from_lidar),
             scan,
             image,
             camera: self.camera.clone(),

@@ -27,7 +27,7 @@ fn the_vehicle_follows_the_road_on_its_wheels() {
         // It drives at about the requested speed.
         let travelled: f32 = d.frames[50..]
             .windows(2)
-            .map(|w| (w[1].world_from_base.translation - w[0].world_from_base.translation).length())
+            .map(|w| (w[1].exact_world_from_base.translation - w[0].exact_world_from_base.translation).length())
             .sum();
         let speed = travelled / 9.9;
         let want = scenario.spec.drive.speed_mps;
@@ -39,7 +39,7 @@ fn the_vehicle_follows_the_road_on_its_wheels() {
         let tilt = d
             .frames
             .iter()
-            .map(|f| (f.world_from_base.rotation * parry3d::math::Vector::Z).z)
+            .map(|f| (f.exact_world_from_base.rotation * parry3d::math::Vector::Z).z)
             .fold(1.0f32, f32::min);
         assert!(tilt < 0.9999, "{route:?}: the body never tilted");
     }
@@ -57,8 +57,9 @@ fn same_scenario_same_drive() {
     let b = drive(&world, &scenario.spec.drive, route, lidar.base_from_lidar, 3);
     assert_eq!(a.frames, b.frames);
     // Drift: the SLAM pose wanders from the exact one, and grows.
-    let err =
-        |k: usize| (a.frames[k].slam_world_from_lidar.translation - a.frames[k].world_from_lidar.translation).length();
+    let err = |k: usize| {
+        (a.frames[k].slam_world_from_lidar.translation - a.frames[k].exact_world_from_lidar.translation).length()
+    };
     assert_eq!(err(0), 0.0);
     assert!(err(29) > 0.0);
 }

@@ -345,7 +345,7 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
     }
     eprintln!(
         "loss {first:.3} -> {last:.3}; cell accuracy per frame {accuracies:?}; {:.1} s",
-        report.secs
+        report.wall_s
     );
     assert!(accuracies.iter().all(|&a| a >= 0.95), "overfit accuracy {accuracies:?}");
 
@@ -389,7 +389,36 @@ fn training_resumes_after_a_kill() {
         &first.losses[..2],
         "the checkpoint kept the losses before it"
     );
+    // Another configuration on the same folder is an error that says what changed; the
+    // checkpoint is left as it was.
+    let other = TrainConfig {
+        epochs: 4,
+        ..cfg.clone()
+    };
+    let before = std::fs::read(dir.join("state.json")).expect("state");
+    let err = train(&net, &other, &samples, Some(&dir), None, &mut |_| {}).expect_err("config changed");
+    assert!(err.to_string().contains("train.epochs: 3 -> 4"), "{err}");
+    assert_eq!(
+        std::fs::read(dir.join("state.json")).expect("state"),
+        before,
+        "not overwritten"
+    );
+    // Weights of another variant do not load into this one.
+    let weights = dir.join("model.safetensors");
+    let ufo = FusionNet::new(&ci_net(Variant::Ufo), &Device::flex());
+    assert!(load_weights(ufo, &weights).is_err(), "LiDAR-only weights into UFO");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn only_preset_configurations_load() {
+    let mut net = ci_net(Variant::Ufo);
+    net.check().expect("a preset");
+    net.channels = 0;
+    assert!(
+        net.check().is_err(),
+        "an edited config.json is an error, not a panic in the network"
+    );
 }
 
 #[test]

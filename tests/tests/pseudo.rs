@@ -96,7 +96,7 @@ fn a_moving_actor_leaves_no_trail() {
 fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_noise_hurts() {
     let frames = frames(30);
     let cfg = config();
-    let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
     let exact_points: Vec<LabelledPoints> = frames.iter().map(|f| label_points_exact(f, &cfg)).collect();
     let exact = aggregate_all(&cfg, &exact_points, &poses);
     let accuracy = |segmenter: Segmenter| {
@@ -165,7 +165,7 @@ fn fast_aggregation_equals_the_naive_one() {
         .zip(&segs)
         .map(|(f, s)| label_points(f, &cfg, s))
         .collect();
-    let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
     let fast = aggregate_all(&cfg, &pts, &poses);
     for t in [0, 5, 11] {
         assert_eq!(fast[t], aggregate_naive(&cfg, &frames, &segs, t), "reference {t}");

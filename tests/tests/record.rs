@@ -58,7 +58,7 @@ fn mcap_round_trip_keeps_every_field_and_is_byte_identical() {
         assert_eq!((got.scan.beams, got.scan.columns), (want.scan.beams, want.scan.columns));
         assert_eq!(got.image, want.image);
         assert_eq!(got.camera, want.camera);
-        assert_eq!(got.world_from_lidar, want.world_from_lidar);
+        assert_eq!(got.slam_world_from_lidar, want.slam_world_from_lidar);
         assert_eq!(got.exact_world_from_lidar, want.exact_world_from_lidar);
         assert_eq!(got.bev_truth, want.bev_truth);
     }
@@ -152,7 +152,7 @@ fn rellis_layout_round_trip() {
         }
         assert_eq!(got.image.rgb, want.image.rgb);
         assert_eq!(got.image.label, want.image.label);
-        let (gp, wp) = (got.world_from_lidar, want.world_from_lidar);
+        let (gp, wp) = (got.slam_world_from_lidar, want.slam_world_from_lidar);
         assert!((gp.translation - wp.translation).length() < 1e-5);
         assert!(gp.rotation.dot(wp.rotation).abs() > 1.0 - 1e-6);
         let (gc, wc) = (&got.camera, &want.camera);

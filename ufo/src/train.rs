@@ -103,6 +103,45 @@ pub enum TrainError {
     NoSamples,
     #[error("{path}: {message}")]
     Checkpoint { path: PathBuf, message: String },
+    #[error(
+        "{path}: the checkpoint was written with another configuration ({differences}); \
+         remove its folder to start over, or train into another folder"
+    )]
+    ConfigChanged { path: PathBuf, differences: String },
+}
+
+/// The fields in which two serialisable values differ, as dotted paths (`train.epochs: 3 -> 1`).
+fn differences<T: Serialize>(was: &T, now: &T) -> Vec<String> {
+    fn walk(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        match (a, b) {
+            (serde_json::Value::Object(x), serde_json::Value::Object(y)) => {
+                for (k, va) in x {
+                    let p = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    match y.get(k) {
+                        Some(vb) => walk(&p, va, vb, out),
+                        None => out.push(format!("{p}: {va} -> (none)")),
+                    }
+                }
+            }
+            (serde_json::Value::Array(x), serde_json::Value::Array(y)) if x.len() == y.len() => {
+                for (i, (va, vb)) in x.iter().zip(y).enumerate() {
+                    walk(&format!("{prefix}[{i}]"), va, vb, out);
+                }
+            }
+            _ if a != b => out.push(format!("{prefix}: {a} -> {b}")),
+            _ => {}
+        }
+    }
+    let (a, b) = (serde_json::to_value(was), serde_json::to_value(now));
+    let mut out = Vec::new();
+    if let (Ok(a), Ok(b)) = (a, b) {
+        walk("", &a, &b, &mut out);
+    }
+    out
 }
 
 /// What one step reports to the caller's progress display.
@@ -121,7 +160,7 @@ pub struct TrainReport {
     /// The step this run started from (non-zero after a resume).
     pub resumed_from: usize,
     pub losses: Vec<f32>,
-    pub secs: f64,
+    pub wall_s: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -226,10 +265,11 @@ pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, T
     let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
     let mut store = SafetensorsStore::from_bytes(Some(bytes));
     let result = model.load_from(&mut store).map_err(|e| err(format!("{e:?}")))?;
-    if !result.missing.is_empty() {
+    if !result.missing.is_empty() || !result.unused.is_empty() || !result.errors.is_empty() {
+        let missing: Vec<&str> = result.missing.iter().map(|m| m.0.as_str()).collect();
         return Err(err(format!(
-            "tensors missing from the checkpoint: {:?}",
-            result.missing
+            "does not fit the network: tensors missing {missing:?}, not in the network {:?}, errors {:?}",
+            result.unused, result.errors
         )));
     }
     Ok(model)
@@ -268,11 +308,18 @@ pub fn train(
                 path: state_path.clone(),
                 message: e.to_string(),
             })?;
-            if state.net == *net_cfg && state.train == *cfg {
-                model = load_weights(model, &dir.join("model.safetensors"))?;
-                start_step = state.step;
-                losses = state.losses;
+            let was = serde_json::json!({ "net": state.net, "train": state.train });
+            let now = serde_json::json!({ "net": net_cfg, "train": cfg });
+            let changed = differences(&was, &now);
+            if !changed.is_empty() {
+                return Err(TrainError::ConfigChanged {
+                    path: state_path,
+                    differences: changed.join(", "),
+                });
             }
+            model = load_weights(model, &dir.join("model.safetensors"))?;
+            start_step = state.step;
+            losses = state.losses;
         }
     }
     let began = std::time::Instant::now();
@@ -327,7 +374,7 @@ pub fn train(
         steps: step,
         resumed_from: start_step,
         losses,
-        secs: began.elapsed().as_secs_f64(),
+        wall_s: began.elapsed().as_secs_f64(),
     };
     Ok((model.valid(), report))
 }

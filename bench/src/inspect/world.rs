@@ -17,7 +17,7 @@ pub struct WorldSummary {
     pub cell_size_m: f32,
     pub samples: usize,
     pub fingerprint: String,
-    pub generate_secs: f64,
+    pub generate_s: f64,
     pub height_range_m: [f32; 2],
     /// Fraction of ground samples per material.
     pub ground_coverage: Vec<(String, f64)>,
@@ -38,8 +38,8 @@ pub fn run(scenario: &Scenario, out: &Path) -> Result<(World, WorldSummary)> {
     );
     let start = Instant::now();
     let world = World::generate(spec);
-    let generate_secs = start.elapsed().as_secs_f64();
-    let summary = summarise(scenario, &world, generate_secs);
+    let generate_s = start.elapsed().as_secs_f64();
+    let summary = summarise(scenario, &world, generate_s);
 
     let g = world.grid;
     let step = g.nx.max(g.ny).div_ceil(2048);
@@ -73,7 +73,7 @@ pub fn run(scenario: &Scenario, out: &Path) -> Result<(World, WorldSummary)> {
     Ok((world, summary))
 }
 
-fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSummary {
+fn summarise(scenario: &Scenario, world: &World, generate_s: f64) -> WorldSummary {
     let spec = &scenario.spec.world;
     let mut top = [0usize; Class::COUNT];
     for c in &world.class_map {
@@ -100,7 +100,7 @@ fn summarise(scenario: &Scenario, world: &World, generate_secs: f64) -> WorldSum
         cell_size_m: spec.cell_size_m,
         samples: world.grid.len(),
         fingerprint: format!("{:016x}", world.fingerprint()),
-        generate_secs,
+        generate_s,
         height_range_m: [lo, hi],
         ground_coverage: Class::ALL
             .iter()

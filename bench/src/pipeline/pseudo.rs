@@ -55,7 +55,7 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
             bar.inc(1);
         }
         bar.finish_and_clear();
-        let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+        let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
         let start = Instant::now();
         let pseudo = aggregate_all(&cfg, &points, &poses);
         let rate = frames.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);

@@ -27,7 +27,14 @@ struct RunMetrics<'a> {
     pseudo_label_audit: &'a [SequenceAudit],
     training: Vec<&'a TrainSummary>,
     methods: Vec<&'a PredictSummary>,
-    stage_secs: Vec<(String, f64)>,
+    stages: Vec<StageTime>,
+}
+
+/// The wall time of one stage of a run.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageTime {
+    pub stage: String,
+    pub wall_s: f64,
 }
 
 /// The shared first stages of `run`, `ablate` and each sweep cell: simulate, segmentation and
@@ -39,18 +46,21 @@ pub struct Prepared {
     pub eval_frames: Vec<SplitFrame>,
     pub audit: Vec<SequenceAudit>,
     pub frames: usize,
-    pub sim_secs: f64,
+    pub sim_s: f64,
     pub sim_latency: Vec<Latency>,
-    pub stages: Vec<(String, f64)>,
+    pub stages: Vec<StageTime>,
 }
 
 pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prepared> {
-    let mut stages: Vec<(String, f64)> = Vec::new();
+    let mut stages: Vec<StageTime> = Vec::new();
     std::fs::create_dir_all(out)?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
     let mut t = Instant::now();
     let mut lap = |name: &str, since: &mut Instant| {
-        stages.push((name.to_string(), since.elapsed().as_secs_f64()));
+        stages.push(StageTime {
+            stage: name.to_string(),
+            wall_s: since.elapsed().as_secs_f64(),
+        });
         *since = Instant::now();
     };
 
@@ -58,7 +68,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     let sim = simulate::run(scenario, out, false)?;
     crate::report::console::print_simulate(&sim, out);
     let frames: usize = sim.sequences.iter().map(|s| s.frames).sum();
-    let sim_secs = t.elapsed().as_secs_f64();
+    let sim_s = t.elapsed().as_secs_f64();
     lap("simulate", &mut t);
 
     eprintln!("[2/5] segmentation and pseudo-labels");
@@ -79,7 +89,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
         eval_frames,
         audit,
         frames,
-        sim_secs,
+        sim_s,
         sim_latency: sim.latency,
         stages,
     })
@@ -122,7 +132,7 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     let began = Instant::now();
     let p = prepare(scenario, out, opt)?;
     let mut stages = p.stages.clone();
-    let (frames, sim_secs, audit) = (p.frames, p.sim_secs, &p.audit);
+    let (frames, sim_s, audit) = (p.frames, p.sim_s, &p.audit);
     let (train_frames, eval_frames) = (&p.train_frames, &p.eval_frames);
 
     eprintln!("[4/5] train UFO and the LiDAR-only baseline; [5/5] predict the evaluation sequences");
@@ -134,14 +144,17 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         trained.push(a);
         predicted.push(b);
     }
-    stages.push(("train + predict".into(), t.elapsed().as_secs_f64()));
+    stages.push(StageTime {
+        stage: "train + predict".into(),
+        wall_s: t.elapsed().as_secs_f64(),
+    });
 
     let rows: Vec<&PredictSummary> = predicted.iter().collect();
     let table = table::table(&rows);
     let mut report = format!("# Run `{}`\n\n", scenario.name);
     report.push_str(&format!(
         "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames (every {}th), {} epoch(s); {} evaluation frames (every {}th).\n\n",
-        frames, frames as f64 / sim_secs.max(1e-9), opt.segmenter, train_frames.len(), opt.train_stride, opt.epochs, eval_frames.len(), opt.eval_stride
+        frames, frames as f64 / sim_s.max(1e-9), opt.segmenter, train_frames.len(), opt.train_stride, opt.epochs, eval_frames.len(), opt.eval_stride
     ));
     report.push_str(
         "## Table I: BEV terrain classification (%), against pseudo truth (the paper's protocol) and exact truth\n\n",
@@ -177,18 +190,18 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         }
     }
     report.push_str("\n## Stages\n\n");
-    for (name, secs) in &stages {
-        report.push_str(&format!("- {name}: {secs:.0} s\n"));
+    for s in &stages {
+        report.push_str(&format!("- {}: {:.0} s\n", s.stage, s.wall_s));
     }
     report.push_str(&format!("- total: {:.0} s\n", began.elapsed().as_secs_f64()));
     png::write_atomic(&out.join("report.md"), &report)?;
     let metrics = RunMetrics {
         scenario: &scenario.name,
-        simulation_frames_per_s: frames as f64 / sim_secs.max(1e-9),
+        simulation_frames_per_s: frames as f64 / sim_s.max(1e-9),
         pseudo_label_audit: audit,
         training: trained.iter().collect(),
         methods: rows.clone(),
-        stage_secs: stages.clone(),
+        stages: stages.clone(),
     };
     png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
     println!("{report}");

@@ -138,7 +138,7 @@ impl ImageSegmenter {
 #[derive(Debug, Serialize)]
 pub struct SegmentationReport {
     pub training_images: usize,
-    pub training_secs: f64,
+    pub training_s: f64,
     pub first_loss: f32,
     pub last_loss: f32,
     /// On the evaluation recordings (never trained on): network and per-pixel colour classifier.
@@ -175,7 +175,7 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     );
     let start = Instant::now();
     let (model, losses) = train(&samples, &cfg);
-    let training_secs = start.elapsed().as_secs_f64();
+    let training_s = start.elapsed().as_secs_f64();
     let colour = ColourClassifier::fit(&samples);
     let (mut net, mut base) = (ufo::ConfusionMatrix::default(), ufo::ConfusionMatrix::default());
     for file in files.iter().filter(|p| !is_train(p)) {
@@ -195,7 +195,7 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     }
     let report = SegmentationReport {
         training_images: samples.len(),
-        training_secs,
+        training_s,
         first_loss: losses.first().copied().unwrap_or(f32::NAN),
         last_loss: losses.last().copied().unwrap_or(f32::NAN),
         held_out_mean_iou: net.mean_iou(),
@@ -226,7 +226,7 @@ impl ImageSegmenter {
                     "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {}% (accuracy {}%), \
                      colour classifier mIoU {}% (accuracy {}%)",
                     report.training_images,
-                    report.training_secs,
+                    report.training_s,
                     report.first_loss,
                     report.last_loss,
                     pct(report.held_out_mean_iou),

@@ -33,27 +33,22 @@ pub struct SimulateSummary {
     pub adapter: String,
     pub sequences: Vec<SequenceSummary>,
     pub frames: usize,
-    pub seconds: f64,
+    pub sensing_s: f64,
     pub frames_per_s: f64,
-    pub world_secs: f64,
+    pub world_s: f64,
     /// Per frame: LiDAR scan, camera render, exact BEV truth.
     pub latency: Vec<Latency>,
 }
 
 pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSummary> {
     let spec = &scenario.spec;
-    anyhow::ensure!(
-        spec.world.roads.loops >= 1,
-        "{}: drive.path = road_loop needs a road loop: set world.roads.loops >= 1",
-        scenario.origin
-    );
     let seq_dir = out.join("sequences");
     std::fs::create_dir_all(&seq_dir).with_context(|| format!("creating {}", seq_dir.display()))?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
     let start = Instant::now();
     eprintln!("generating world of scenario '{}'...", scenario.name);
     let world = World::generate(&spec.world);
-    let world_secs = start.elapsed().as_secs_f64();
+    let world_s = start.elapsed().as_secs_f64();
     let mut sim = Simulator::new(&world, spec)?;
     let (train, eval) = routes(spec.split.train_sequences, spec.split.eval_sequences);
     let plan: Vec<(String, &str, sim::drive::Route)> = train
@@ -128,7 +123,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         let length = drive
             .frames
             .windows(2)
-            .map(|w| (w[1].world_from_lidar.translation - w[0].world_from_lidar.translation).length())
+            .map(|w| (w[1].exact_world_from_lidar.translation - w[0].exact_world_from_lidar.translation).length())
             .sum();
         sequences.push(SequenceSummary {
             name: name.clone(),
@@ -141,7 +136,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         });
     }
     bar.finish_and_clear();
-    let seconds = sense_start.elapsed().as_secs_f64();
+    let sensing_s = sense_start.elapsed().as_secs_f64();
     let [lidar, camera, truth] = times;
     let latency = vec![
         latency("LiDAR scan", lidar),
@@ -153,9 +148,9 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         adapter: sim.adapter_name().to_string(),
         sequences,
         frames: total,
-        seconds,
-        frames_per_s: total as f64 / seconds.max(1e-9),
-        world_secs,
+        sensing_s,
+        frames_per_s: total as f64 / sensing_s.max(1e-9),
+        world_s,
         latency,
     };
     png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;

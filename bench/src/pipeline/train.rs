@@ -100,12 +100,42 @@ pub fn train_on(
     Ok(summary)
 }
 
+/// Checks that a model reads what the labels and the segmenter give: the same BEV grid and the
+/// same image-feature channels.
+pub fn check_model_fits(
+    net: &NetConfig,
+    grid: &BevGrid,
+    seg: &ImageSegmenter,
+    model: &Path,
+    labels: &Path,
+) -> Result<()> {
+    anyhow::ensure!(
+        net.voxel.grid == *grid,
+        "{}: the model's `{}` grid {:?} differs from the pseudo-labels' grid {:?} in {}",
+        model.display(),
+        net.preset,
+        net.voxel.grid,
+        grid,
+        labels.display()
+    );
+    anyhow::ensure!(
+        net.image_channels == seg.feature_channels(),
+        "{}: the model takes {} image-feature channels, the segmenter of {} gives {}",
+        model.display(),
+        net.image_channels,
+        labels.display(),
+        seg.feature_channels()
+    );
+    Ok(())
+}
+
 /// Loads a trained model folder (`config.json`, `model.safetensors`).
 pub fn load_model(dir: &Path) -> Result<FusionNet> {
     let path = dir.join("config.json");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("reading {} (run `ufo-bench train` first)", path.display()))?;
     let net: NetConfig = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    net.check().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(ufo::train::load_weights(
         FusionNet::new(&net, &Device::flex()),
         &dir.join("model.safetensors"),

@@ -35,7 +35,7 @@ pub fn print_audit(results: &[SequenceAudit], out: &Path) {
 pub fn print_simulate(s: &SimulateSummary, out: &Path) {
     println!(
         "simulated '{}': {} frames in {:.1} s ({:.1} frames/s: physics + LiDAR + camera + truth + recording; world {:.1} s) on {}",
-        s.scenario, s.frames, s.seconds, s.frames_per_s, s.world_secs, s.adapter
+        s.scenario, s.frames, s.sensing_s, s.frames_per_s, s.world_s, s.adapter
     );
     println!(
         "{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}",
@@ -58,7 +58,7 @@ pub fn print_world(summary: &WorldSummary, out: &Path) {
         summary.size_m[0],
         summary.size_m[1],
         summary.samples,
-        summary.generate_secs,
+        summary.generate_s,
         summary.fingerprint
     );
     println!(

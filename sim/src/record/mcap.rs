@@ -272,7 +272,7 @@ impl Recorder {
             p,
         };
         self.put("/camera/calibration", t, &calib)?;
-        let exact = frame.exact_world_from_lidar.unwrap_or(frame.world_from_lidar);
+        let exact = frame.exact_world_from_lidar.unwrap_or(frame.slam_world_from_lidar);
         let tf = fm::FrameTransforms {
             transforms: vec![
                 transform(t, "world", "base", &(exact * base_from_lidar.inverse())),
@@ -287,7 +287,7 @@ impl Recorder {
             &fm::PoseInFrame {
                 timestamp: Some(ts(t)),
                 frame_id: "world".into(),
-                pose: Some(fx_pose(&frame.world_from_lidar)),
+                pose: Some(fx_pose(&frame.slam_world_from_lidar)),
             },
         )?;
         if let Some(e) = frame.exact_world_from_lidar {
@@ -447,11 +447,36 @@ impl PartialFrame {
             .collect();
         let beams = points.iter().map(|p| p.ring as usize + 1).max().unwrap_or(0);
         let columns = points.len().checked_div(beams).unwrap_or(0);
+        if beams * columns != points.len() {
+            return Err(format!(
+                "{at}: /lidar/points has {} points, not a whole number of {beams}-ring columns",
+                points.len()
+            ));
+        }
         let image = self.image.ok_or(format!("{at}: no /camera/image"))?;
         let label = self.label.ok_or(format!("{at}: no /camera/label"))?;
         let (w, h) = (image.width, image.height);
-        if image.data.len() != (w * h * 3) as usize || label.data.len() != (w * h) as usize {
-            return Err(format!("{at}: image sizes do not match {w} x {h}"));
+        let pixels = w as u64 * h as u64;
+        if image.data.len() as u64 != pixels * 3 || label.data.len() as u64 != pixels {
+            return Err(format!(
+                "{at}: /camera/image has {} bytes and /camera/label {} for {w} x {h} pixels",
+                image.data.len(),
+                label.data.len()
+            ));
+        }
+        if label.width != w || label.height != h {
+            return Err(format!(
+                "{at}: /camera/label is {} x {}, the image {w} x {h}",
+                label.width, label.height
+            ));
+        }
+        if let Some(d) = &self.depth
+            && d.data.len() as u64 != pixels * 4
+        {
+            return Err(format!(
+                "{at}: /camera/depth has {} bytes for {w} x {h} pixels",
+                d.data.len()
+            ));
         }
         let depth_m = self
             .depth
@@ -467,6 +492,12 @@ impl PartialFrame {
             return Err(format!(
                 "{at}: /camera/calibration has {} values in K, expected 9",
                 calib.k.len()
+            ));
+        }
+        if calib.width != w || calib.height != h {
+            return Err(format!(
+                "{at}: /camera/calibration is {} x {}, the image {w} x {h}",
+                calib.width, calib.height
             ));
         }
         let tf = self.tf.ok_or(format!("{at}: no /tf"))?;
@@ -504,6 +535,14 @@ impl PartialFrame {
                     y_max_m: origin.y + cols as f32 * cell,
                     cell_size_m: cell,
                 };
+                grid.check().map_err(|e| format!("{at}: /bev/truth: {e}"))?;
+                if rows * cols != g.data.len() || grid.rows() != rows || grid.cols() != cols {
+                    return Err(format!(
+                        "{at}: /bev/truth has {} cells, not {rows} rows of {} m cells",
+                        g.data.len(),
+                        cell
+                    ));
+                }
                 let mut labels = vec![0u8; rows * cols];
                 for r in 0..rows {
                     for c in 0..cols {
@@ -517,7 +556,7 @@ impl PartialFrame {
         Ok(Frame {
             index,
             stamp_s: ns as f64 * 1e-9,
-            world_from_lidar: our_pose(&pose),
+            slam_world_from_lidar: our_pose(&pose),
             exact_world_from_lidar: self.exact.and_then(|p| p.pose).map(|p| our_pose(&p)),
             scan: Scan {
                 beams,

@@ -87,7 +87,7 @@ pub fn export(dir: &Path, frames: &[Frame]) -> Result<(), RecordError> {
         let gray = GrayImage::from_raw(w, h, ids).ok_or_else(|| content(dir, "label size".into()))?;
         let path = dir.join(IMAGE_LABEL).join(format!("{name}.png"));
         save_png(&path, |tmp| gray.save_with_format(tmp, image::ImageFormat::Png))?;
-        poses.push_str(&join(&rows_3x4(&f.world_from_lidar)));
+        poses.push_str(&join(&rows_3x4(&f.slam_world_from_lidar)));
         poses.push('\n');
     }
     write_atomic(&dir.join("poses.txt"), poses.as_bytes())?;
@@ -139,6 +139,12 @@ fn sorted_files(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>, RecordError> 
 /// Imports a sequence folder. `beams` is the LiDAR's ring count (64 for RELLIS-3D's OS1-64);
 /// `frame_rate_hz` sets the stamps (RELLIS-3D: 10).
 pub fn import(dir: &Path, beams: usize, frame_rate_hz: f64) -> Result<Vec<Frame>, RecordError> {
+    if !(1..=u16::MAX as usize).contains(&beams) {
+        return Err(content(dir, format!("beams = {beams}: must be in [1, 65535]")));
+    }
+    if !(frame_rate_hz.is_finite() && frame_rate_hz > 0.0) {
+        return Err(content(dir, format!("frame rate {frame_rate_hz} Hz: must be positive")));
+    }
     let poses_path = dir.join("poses.txt");
     let poses_text = std::fs::read_to_string(&poses_path).map_err(io(&poses_path))?;
     let poses: Vec<Pose> = poses_text
@@ -192,6 +198,14 @@ pub fn import(dir: &Path, beams: usize, frame_rate_hz: f64) -> Result<Vec<Frame>
         });
         let n = bytes.len() / 16;
         let columns = n / beams;
+        if columns > u16::MAX as usize + 1 {
+            return Err(content(bin_path, format!("{columns} columns: at most 65536")));
+        }
+        if let Some(l) = &labels
+            && l.len() != n
+        {
+            return Err(content(&label_path, format!("{} labels for {n} points", l.len())));
+        }
         let f = |o: usize| f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
         let points = (0..n)
             .map(|k| {
@@ -225,20 +239,30 @@ pub fn import(dir: &Path, beams: usize, frame_rate_hz: f64) -> Result<Vec<Frame>
             .to_rgb8();
         let (w, h) = rgb.dimensions();
         let label = match label_images.get(i) {
-            Some(p) => image::open(p)
-                .map_err(|e| content(p, e.to_string()))?
-                .to_luma8()
-                .into_raw()
-                .into_iter()
-                .map(|id| Class::from_rellis_id(id as u32).map_or(UNKNOWN_LABEL, |c| c.index()))
-                .collect(),
-            None => vec![UNKNOWN_LABEL; (w * h) as usize],
+            Some(p) => {
+                let ids = image::open(p).map_err(|e| content(p, e.to_string()))?.to_luma8();
+                if ids.dimensions() != (w, h) {
+                    let (lw, lh) = ids.dimensions();
+                    return Err(content(
+                        p,
+                        format!(
+                            "label image is {lw} x {lh}, its camera image {} {w} x {h}",
+                            images[i].display()
+                        ),
+                    ));
+                }
+                ids.into_raw()
+                    .into_iter()
+                    .map(|id| Class::from_rellis_id(id as u32).map_or(UNKNOWN_LABEL, |c| c.index()))
+                    .collect()
+            }
+            None => vec![UNKNOWN_LABEL; w as usize * h as usize],
         };
         let stamp_s = i as f64 / frame_rate_hz;
         frames.push(Frame {
             index: i as u32,
             stamp_s,
-            world_from_lidar: poses[i],
+            slam_world_from_lidar: poses[i],
             exact_world_from_lidar: None,
             scan: Scan {
                 beams,

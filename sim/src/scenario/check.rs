@@ -27,13 +27,19 @@ pub enum ScenarioError {
         field: String,
         message: String,
     },
-    #[error("{file}: field `{field}` = {value}: {reason}")]
-    Invalid {
-        file: String,
-        field: String,
-        value: String,
-        reason: String,
-    },
+    /// Every check the scenario failed, one line each.
+    #[error("{}", .0.iter().map(|e| e.to_string()).collect::<Vec<_>>().join("\n"))]
+    Invalid(Vec<FieldError>),
+}
+
+/// One failed check: the file, the field, its value and why it is wrong.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{file}: field `{field}` = {value}: {reason}")]
+pub struct FieldError {
+    pub file: String,
+    pub field: String,
+    pub value: String,
+    pub reason: String,
 }
 
 /// A checked scenario: every value is in range and consistent.
@@ -98,8 +104,8 @@ impl Scenario {
             errors: Vec::new(),
         };
         check.spec(&spec);
-        if let Some(first) = check.errors.into_iter().next() {
-            return Err(first);
+        if !check.errors.is_empty() {
+            return Err(ScenarioError::Invalid(check.errors));
         }
         let name = spec.name.clone().unwrap_or_else(|| default_name.to_string());
         spec.name = Some(name.clone());
@@ -118,12 +124,12 @@ impl Scenario {
 
 struct Checker<'a> {
     file: &'a str,
-    errors: Vec<ScenarioError>,
+    errors: Vec<FieldError>,
 }
 
 impl Checker<'_> {
     fn fail(&mut self, field: &str, value: impl std::fmt::Debug, reason: impl Into<String>) {
-        self.errors.push(ScenarioError::Invalid {
+        self.errors.push(FieldError {
             file: self.file.to_string(),
             field: field.to_string(),
             value: format!("{value:?}"),
@@ -172,6 +178,57 @@ impl Checker<'_> {
         self.camera(&s.sensors.camera);
         self.range_u("split.train_sequences", s.split.train_sequences, 1, 64);
         self.range_u("split.eval_sequences", s.split.eval_sequences, 1, 16);
+        self.across(s);
+    }
+
+    /// Rules between fields: what a later stage needs of the scenario as a whole.
+    fn across(&mut self, s: &ScenarioSpec) {
+        let w = &s.world;
+        let rd = &w.roads;
+        // The road layout keeps centrelines `width_m + 2` from the world's edges.
+        let margin = rd.width_m + 2.0;
+        let smallest = w.size_x_m.min(w.size_y_m);
+        if rd.loops >= 1 && smallest < 2.0 * margin + 1.0 {
+            self.fail(
+                if w.size_x_m <= w.size_y_m {
+                    "world.size_x_m"
+                } else {
+                    "world.size_y_m"
+                },
+                smallest,
+                format!(
+                    "too small for a road of world.roads.width_m = {}: needs at least {} m (2 x (width + 2) + 1)",
+                    rd.width_m,
+                    2.0 * margin + 1.0
+                ),
+            );
+        }
+        match s.drive.path {
+            DrivePath::RoadLoop if rd.loops == 0 => self.fail(
+                "drive.path",
+                "road_loop",
+                "needs a road loop: set world.roads.loops >= 1",
+            ),
+            DrivePath::RoadLoop => {}
+        }
+        // Overrides of a LiDAR preset keep the ring order: ring 0 is the top beam.
+        let l = &s.sensors.lidar;
+        let (_, _, top, bottom) = l.preset.geometry();
+        let (hi, lo) = (
+            l.elevation_max_deg.unwrap_or(top),
+            l.elevation_min_deg.unwrap_or(bottom),
+        );
+        if lo >= hi {
+            let (field, value) = match (l.elevation_max_deg, l.elevation_min_deg) {
+                (Some(_), None) => ("sensors.lidar.elevation_max_deg", hi),
+                _ => ("sensors.lidar.elevation_min_deg", lo),
+            };
+            self.fail(
+                field,
+                value,
+                format!("the bottom beam ({lo} deg) must be below the top beam ({hi} deg)"),
+            );
+        }
     }
 
     fn world(&mut self, w: &WorldSpec) {
@@ -299,15 +356,6 @@ impl Checker<'_> {
         if let Some(e) = l.elevation_min_deg {
             self.range("sensors.lidar.elevation_min_deg", e, -90.0, 90.0);
         }
-        if let (Some(hi), Some(lo)) = (l.elevation_max_deg, l.elevation_min_deg)
-            && lo >= hi
-        {
-            self.fail(
-                "sensors.lidar.elevation_min_deg",
-                lo,
-                format!("must be below elevation_max_deg ({hi})"),
-            );
-        }
         self.range("sensors.lidar.max_range_m", l.max_range_m, 1.0, 500.0);
         self.range("sensors.lidar.range_noise_std_m", l.range_noise_std_m, 0.0, 1.0);
         self.range(
@@ -387,6 +435,58 @@ mod tests {
             msg.contains("b.toml") && msg.contains("world.coverage.dirt") && msg.contains("1.5"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn every_failed_check_is_reported_not_only_the_first() {
+        let text = "[world.coverage]\nrubble = -0.5\n[drive]\nspeed_mps = 100.0\n[sensors.camera]\nwidth_px = 2\n";
+        let e = Scenario::from_toml_str(text, "m.toml", "m").expect_err("three errors");
+        let ScenarioError::Invalid(errors) = &e else {
+            panic!("{e}")
+        };
+        let fields: Vec<&str> = errors.iter().map(|e| e.field.as_str()).collect();
+        assert_eq!(
+            fields,
+            ["world.coverage.rubble", "drive.speed_mps", "sensors.camera.width_px"]
+        );
+        assert_eq!(e.to_string().lines().count(), 3, "{e}");
+    }
+
+    #[test]
+    fn a_road_that_does_not_fit_the_world_is_an_error() {
+        // Used to pass the checker and panic in the road layout (`f32::clamp` with min > max).
+        let e = Scenario::from_toml_str("[world]\nsize_x_m = 12.0\nsize_y_m = 12.0\n", "t.toml", "t")
+            .expect_err("12 m is too small for a 4.5 m road");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("world.size_x_m") && msg.contains("needs at least 14 m"),
+            "{msg}"
+        );
+        let ok = "[world]\nsize_x_m = 12.0\nsize_y_m = 12.0\n[world.roads]\nwidth_m = 3.0\n";
+        Scenario::from_toml_str(ok, "t.toml", "t").expect("a 3 m road fits in 12 m");
+    }
+
+    #[test]
+    fn the_road_loop_drive_needs_a_loop() {
+        let e = Scenario::from_toml_str(
+            "[world.roads]\nloops = 0\nbranches = 0\n[world.actors]\nvehicles = 0\n",
+            "l.toml",
+            "l",
+        )
+        .expect_err("no loop to drive");
+        assert!(e.to_string().contains("drive.path"), "{e}");
+    }
+
+    #[test]
+    fn one_elevation_override_must_keep_the_ring_order() {
+        // The OS1-64's bottom beam is at -16.4 degrees.
+        let e = Scenario::from_toml_str("[sensors.lidar]\nelevation_max_deg = -20.0\n", "e.toml", "e")
+            .expect_err("top below the preset's bottom");
+        assert!(e.to_string().contains("sensors.lidar.elevation_max_deg"), "{e}");
+        let e = Scenario::from_toml_str("[sensors.lidar]\nelevation_min_deg = 18.0\n", "e.toml", "e")
+            .expect_err("bottom above the preset's top");
+        assert!(e.to_string().contains("sensors.lidar.elevation_min_deg"), "{e}");
+        Scenario::from_toml_str("[sensors.lidar]\nelevation_max_deg = 10.0\n", "e.toml", "e").expect("valid");
     }
 
     #[test]

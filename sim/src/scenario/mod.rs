@@ -3,5 +3,5 @@
 pub mod check;
 pub mod spec;
 
-pub use check::{Scenario, ScenarioError};
+pub use check::{FieldError, Scenario, ScenarioError};
 pub use spec::*;

@@ -365,6 +365,18 @@ pub enum LidarPreset {
     Beams128,
 }
 
+impl LidarPreset {
+    /// The preset's beams, columns and the elevations of its top and bottom beams, degrees.
+    pub fn geometry(self) -> (u32, u32, f32, f32) {
+        match self {
+            LidarPreset::Os1_64 => (64, 2048, 17.0, -16.4),
+            LidarPreset::Beams16 => (16, 1800, 15.0, -15.0),
+            LidarPreset::Beams32 => (32, 2048, 16.6, -16.6),
+            LidarPreset::Beams128 => (128, 2048, 22.5, -22.5),
+        }
+    }
+}
+
 /// The LiDAR: a preset and optional overrides of its parameters.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]

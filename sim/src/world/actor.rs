@@ -40,10 +40,10 @@ impl Actor {
         }
     }
 
-    /// Position and heading on the path at time `t_secs`.
-    pub fn planar_pose_at(&self, t_secs: f64) -> ([f32; 2], f32) {
+    /// Position and heading on the path at time `t_s`.
+    pub fn planar_pose_at(&self, t_s: f64) -> ([f32; 2], f32) {
         let total = *self.arc_m.last().expect("non-empty path") as f64;
-        let s = (self.phase_m as f64 + self.speed_mps as f64 * t_secs).rem_euclid(total) as f32;
+        let s = (self.phase_m as f64 + self.speed_mps as f64 * t_s).rem_euclid(total) as f32;
         let k = self
             .arc_m
             .partition_point(|&a| a <= s)
@@ -58,9 +58,9 @@ impl Actor {
         )
     }
 
-    /// World pose at time `t_secs`, standing on the ground given by `height_at`.
-    pub fn pose_at(&self, t_secs: f64, height_at: impl Fn(f32, f32) -> f32) -> Pose {
-        let ([x, y], yaw) = self.planar_pose_at(t_secs);
+    /// World pose at time `t_s`, standing on the ground given by `height_at`.
+    pub fn pose_at(&self, t_s: f64, height_at: impl Fn(f32, f32) -> f32) -> Pose {
+        let ([x, y], yaw) = self.planar_pose_at(t_s);
         pose_xyz_yaw(x, y, height_at(x, y), yaw)
     }
 }

@@ -291,12 +291,12 @@ impl World {
             .map_or(Class::Void, |(ix, iy)| self.class_map[self.grid.index(ix, iy)])
     }
 
-    /// Pose of actor `k` at time `t_secs`.
-    pub fn actor_pose(&self, k: usize, t_secs: f64) -> Pose {
-        self.actors[k].pose_at(t_secs, |x, y| self.height_at_clamped(x, y))
+    /// Pose of actor `k` at time `t_s`.
+    pub fn actor_pose(&self, k: usize, t_s: f64) -> Pose {
+        self.actors[k].pose_at(t_s, |x, y| self.height_at_clamped(x, y))
     }
 
-    /// Casts a world-frame ray (unit direction) against everything at time `t_secs`: terrain
+    /// Casts a world-frame ray (unit direction) against everything at time `t_s`: terrain
     /// (the fast caster), objects and actors. `actors` are the actors at that time
     /// (see [`World::actors_at`]); pass an empty slice to leave actors out.
     pub fn cast_ray_with(&self, ray: &Ray, max_distance_m: f32, actors: &[ActorAt]) -> Option<WorldHit> {
@@ -431,16 +431,16 @@ impl World {
         best
     }
 
-    /// Casts a world-frame ray against everything, actors at their pose at `t_secs`.
-    pub fn cast_ray(&self, ray: &Ray, max_distance_m: f32, t_secs: f64) -> Option<WorldHit> {
-        self.cast_ray_with(ray, max_distance_m, &self.actors_at(t_secs))
+    /// Casts a world-frame ray against everything, actors at their pose at `t_s`.
+    pub fn cast_ray(&self, ray: &Ray, max_distance_m: f32, t_s: f64) -> Option<WorldHit> {
+        self.cast_ray_with(ray, max_distance_m, &self.actors_at(t_s))
     }
 
-    /// Every actor's pose and box at time `t_secs`.
-    pub fn actors_at(&self, t_secs: f64) -> Vec<ActorAt> {
+    /// Every actor's pose and box at time `t_s`.
+    pub fn actors_at(&self, t_s: f64) -> Vec<ActorAt> {
         (0..self.actors.len())
             .map(|k| {
-                let pose = self.actor_pose(k, t_secs);
+                let pose = self.actor_pose(k, t_s);
                 ActorAt {
                     pose,
                     aabb: self.actors[k].object.shape.compute_aabb(&pose),

@@ -117,6 +117,35 @@ impl NetConfig {
         }
     }
 
+    /// Checks a configuration read from a file: it must be a preset's (for its variant and
+    /// image channels), so that a foreign or edited `config.json` is an error, not a panic.
+    pub fn check(&self) -> Result<(), String> {
+        let preset = match self.preset.as_str() {
+            "paper" => PipelinePreset::Paper,
+            "lean" => PipelinePreset::Lean,
+            "ci" => PipelinePreset::Ci,
+            other => {
+                return Err(format!(
+                    "field `preset` = {other:?}: expected \"paper\", \"lean\" or \"ci\""
+                ));
+            }
+        };
+        if !(1..=4096).contains(&self.image_channels) {
+            return Err(format!(
+                "field `image_channels` = {}: must be in [1, 4096]",
+                self.image_channels
+            ));
+        }
+        let expected = NetConfig::preset(preset, self.image_channels, self.variant);
+        if *self != expected {
+            return Err(format!(
+                "differs from the `{}` preset: {self:?}, expected {expected:?}",
+                self.preset
+            ));
+        }
+        Ok(())
+    }
+
     /// Channels per 3D level 0..=4 of a stream.
     fn stream_channels(&self, input: usize) -> [usize; 5] {
         [input, self.levels[0], self.levels[1], self.levels[2], self.levels[3]]

@@ -92,7 +92,7 @@ fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) ->
         if class == UNKNOWN_LABEL {
             continue;
         }
-        out.world.push(frame.world_from_lidar * p.position());
+        out.world.push(frame.slam_world_from_lidar * p.position());
         out.class.push(class);
     }
     out
@@ -192,6 +192,6 @@ pub fn aggregate_naive(cfg: &PseudoConfig, frames: &[Frame], segmentations: &[Ve
     for tp in lo..=hi {
         points[tp] = label_points(&frames[tp], cfg, &segmentations[tp]);
     }
-    let poses: Vec<Pose> = frames.iter().map(|f| f.world_from_lidar).collect();
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
     aggregate(cfg, &points, &poses, t)
 }

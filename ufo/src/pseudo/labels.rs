@@ -76,6 +76,7 @@ pub fn load(path: &Path) -> Result<(BevGrid, Vec<PseudoLabels>), LabelsError> {
         .ok_or_else(|| bad("metadata field `grid` missing".into()))?;
     let grid: BevGrid =
         serde_json::from_str(grid_json).map_err(|e| bad(format!("metadata field `grid` = {grid_json}: {e}")))?;
+    grid.check().map_err(|e| bad(format!("metadata field `grid`: {e}")))?;
     let get = |name: &str, dtype: Dtype| -> Result<TensorView<'_>, LabelsError> {
         let t = st.tensor(name).map_err(|_| bad(format!("tensor `{name}` missing")))?;
         if t.dtype() != dtype || t.shape().len() != 3 || t.shape()[1] != grid.rows() || t.shape()[2] != grid.cols() {

@@ -6,9 +6,10 @@ use parry3d::math::{Pose, Vector};
 use wgpu::util::DeviceExt;
 
 use crate::pose::rows_4x4;
+use crate::sensor::camera::gpu::{FrameUniform, Target, depth_buffer, frame_bindings, open_device, pipelines};
 use crate::sensor::camera::mesh::{
-    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, shader_constants,
-    static_tiles, terrain_vertices,
+    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles,
+    terrain_vertices,
 };
 use crate::sensor::camera::model::CameraModel;
 use crate::world::generate::World;
@@ -46,27 +47,6 @@ pub struct CameraFrame {
     pub label: Vec<u8>,
     /// Depth along the optical axis per pixel, metres (0 for the sky).
     pub depth_m: Vec<f32>,
-}
-
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FrameUniform {
-    view_proj: [[f32; 4]; 4],
-    camera_from_world: [[f32; 4]; 4],
-    world_from_camera_rot: [[f32; 4]; 4],
-    camera_pos: [f32; 4],
-    sun_dir: [f32; 4],
-    intrinsics: [f32; 4],
-    grid: [f32; 4],
-    grid2: [f32; 4],
-}
-
-struct Target {
-    texture: wgpu::Texture,
-    view: wgpu::TextureView,
-    readback: wgpu::Buffer,
-    bytes_per_pixel: u32,
-    padded_row: u32,
 }
 
 /// A renderer bound to one world and one camera model.
@@ -135,175 +115,9 @@ impl CameraRenderer {
         sun_elevation_deg: f32,
         sun_azimuth_deg: f32,
     ) -> Result<CameraRenderer, CameraError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            ..Default::default()
-        }))
-        .map_err(|_| CameraError::NoAdapter)?;
-        let info = adapter.get_info();
-        let adapter_name = format!("{} ({:?})", info.name, info.backend);
-        let limits = adapter.limits();
-        let g = &world.grid;
-        if g.nx as u32 > limits.max_texture_dimension_2d || g.ny as u32 > limits.max_texture_dimension_2d {
-            return Err(CameraError::WorldTooLarge {
-                nx: g.nx,
-                ny: g.ny,
-                limit: limits.max_texture_dimension_2d,
-            });
-        }
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("ufo-bench camera"),
-            required_features: wgpu::Features::empty(),
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .map_err(|e| CameraError::Device {
-            adapter: adapter_name.clone(),
-            message: e.to_string(),
-        })?;
-
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("camera.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(format!("{}{}", shader_constants(), include_str!("camera.wgsl")).into()),
-        });
-        let uniform = device.create_buffer(&wgpu::BufferDescriptor {
-            label: Some("frame"),
-            size: std::mem::size_of::<FrameUniform>() as u64,
-            usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            mapped_at_creation: false,
-        });
-        let ground: Vec<u8> = world.ground.iter().map(|c| c.index()).collect();
-        let class_texture = device.create_texture_with_data(
-            &queue,
-            &wgpu::TextureDescriptor {
-                label: Some("ground classes"),
-                size: wgpu::Extent3d {
-                    width: g.nx as u32,
-                    height: g.ny as u32,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format: wgpu::TextureFormat::R8Uint,
-                usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-                view_formats: &[],
-            },
-            wgpu::util::TextureDataOrder::LayerMajor,
-            &ground,
-        );
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("frame layout"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::VERTEX_FRAGMENT,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
-                wgpu::BindGroupLayoutEntry {
-                    binding: 1,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Uint,
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                    count: None,
-                },
-            ],
-        });
-        let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some("frame"),
-            layout: &layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: uniform.as_entire_binding(),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: wgpu::BindingResource::TextureView(&class_texture.create_view(&Default::default())),
-                },
-            ],
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("camera"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let targets = [
-            Some(wgpu::ColorTargetState {
-                format: wgpu::TextureFormat::Rgba8Unorm,
-                blend: None,
-                write_mask: wgpu::ColorWrites::ALL,
-            }),
-            Some(wgpu::ColorTargetState {
-                format: wgpu::TextureFormat::R8Uint,
-                blend: None,
-                write_mask: wgpu::ColorWrites::ALL,
-            }),
-            Some(wgpu::ColorTargetState {
-                format: wgpu::TextureFormat::R32Uint,
-                blend: None,
-                write_mask: wgpu::ColorWrites::ALL,
-            }),
-        ];
-        let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Uint32];
-        let make = |vs: &str,
-                    fs: &str,
-                    buffers: &[Option<wgpu::VertexBufferLayout>],
-                    depth_write: bool,
-                    compare: wgpu::CompareFunction| {
-            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-                label: Some(vs),
-                layout: Some(&pipeline_layout),
-                vertex: wgpu::VertexState {
-                    module: &shader,
-                    entry_point: Some(vs),
-                    compilation_options: Default::default(),
-                    buffers,
-                },
-                primitive: wgpu::PrimitiveState {
-                    cull_mode: None,
-                    ..Default::default()
-                },
-                depth_stencil: Some(wgpu::DepthStencilState {
-                    format: wgpu::TextureFormat::Depth32Float,
-                    depth_write_enabled: Some(depth_write),
-                    depth_compare: Some(compare),
-                    stencil: Default::default(),
-                    bias: Default::default(),
-                }),
-                multisample: Default::default(),
-                fragment: Some(wgpu::FragmentState {
-                    module: &shader,
-                    entry_point: Some(fs),
-                    compilation_options: Default::default(),
-                    targets: &targets,
-                }),
-                multiview_mask: None,
-                cache: None,
-            })
-        };
-        let vertex_layout = wgpu::VertexBufferLayout {
-            array_stride: std::mem::size_of::<Vertex>() as u64,
-            step_mode: wgpu::VertexStepMode::Vertex,
-            attributes: &attributes,
-        };
-        let pipeline = make(
-            "vs_main",
-            "fs_main",
-            &[Some(vertex_layout)],
-            true,
-            wgpu::CompareFunction::Less,
-        );
-        let sky_pipeline = make("vs_sky", "fs_sky", &[], false, wgpu::CompareFunction::LessEqual);
+        let (device, queue, adapter_name) = open_device(world)?;
+        let (uniform, bind_group, layout) = frame_bindings(&device, &queue, world);
+        let (pipeline, sky_pipeline) = pipelines(&device, &layout);
 
         let (static_vertices, tiles) = static_tiles(world);
         let static_buffer = (!static_vertices.is_empty()).then(|| {
@@ -318,57 +132,10 @@ impl CameraRenderer {
         let index_capacity = 1 << 21;
         let index_buffer = Self::index_buffer(&device, index_capacity);
         let (w, h) = (model.width_px, model.height_px);
-        let target = |format, bpp: u32, label: &str| {
-            let texture = device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: wgpu::Extent3d {
-                    width: w,
-                    height: h,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
-                view_formats: &[],
-            });
-            let padded_row =
-                (w * bpp).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
-            let readback = device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some(label),
-                size: (padded_row * h) as u64,
-                usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
-                mapped_at_creation: false,
-            });
-            let view = texture.create_view(&Default::default());
-            Target {
-                texture,
-                view,
-                readback,
-                bytes_per_pixel: bpp,
-                padded_row,
-            }
-        };
-        let color = target(wgpu::TextureFormat::Rgba8Unorm, 4, "rgb");
-        let label = target(wgpu::TextureFormat::R8Uint, 1, "label");
-        let depth_out = target(wgpu::TextureFormat::R32Uint, 4, "depth");
-        let depth = device
-            .create_texture(&wgpu::TextureDescriptor {
-                label: Some("z-buffer"),
-                size: wgpu::Extent3d {
-                    width: w,
-                    height: h,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format: wgpu::TextureFormat::Depth32Float,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT,
-                view_formats: &[],
-            })
-            .create_view(&Default::default());
+        let color = Target::new(&device, w, h, wgpu::TextureFormat::Rgba8Unorm, 4, "rgb");
+        let label = Target::new(&device, w, h, wgpu::TextureFormat::R8Uint, 1, "label");
+        let depth_out = Target::new(&device, w, h, wgpu::TextureFormat::R32Uint, 4, "depth");
+        let depth = depth_buffer(&device, w, h);
         let (el, az) = (sun_elevation_deg.to_radians(), sun_azimuth_deg.to_radians());
         Ok(CameraRenderer {
             device,
@@ -424,11 +191,25 @@ impl CameraRenderer {
         self.stats
     }
 
-    /// Renders the view of a LiDAR at `world_from_lidar` at time `t_secs` (actors move).
-    pub fn render(&mut self, world: &World, world_from_lidar: &Pose, t_secs: f64) -> Result<CameraFrame, CameraError> {
+    /// Renders the view of a LiDAR at `world_from_lidar` at time `t_s` (actors move).
+    pub fn render(&mut self, world: &World, world_from_lidar: &Pose, t_s: f64) -> Result<CameraFrame, CameraError> {
+        let world_from_camera = *world_from_lidar * self.model.lidar_from_optical;
+        let view_proj = self.write_uniform(world, &world_from_camera);
+        let planes = frustum_planes(&view_proj);
+        let cam = world_from_camera.translation;
+        let dynamic_count = self.upload_meshes(world, cam, &planes, t_s);
+        let mut encoder = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
+        self.draw(&mut encoder, cam, &planes, dynamic_count);
+        self.read_back(encoder)
+    }
+
+    /// Writes the frame uniform; returns the view-projection matrix (column-major, as the
+    /// shader reads it).
+    fn write_uniform(&self, world: &World, world_from_camera: &Pose) -> [[f32; 4]; 4] {
         let m = &self.model;
         let (w, h) = (m.width_px, m.height_px);
-        let world_from_camera = *world_from_lidar * m.lidar_from_optical;
         let camera_from_world = rows_4x4(&world_from_camera.inverse());
         let (a, b) = (FAR_M / (FAR_M - NEAR_M), -FAR_M * NEAR_M / (FAR_M - NEAR_M));
         let proj = [
@@ -438,7 +219,7 @@ impl CameraRenderer {
             [0.0, 0.0, 1.0, 0.0],
         ];
         let view_proj = transpose(&matmul(&proj, &camera_from_world));
-        let mut rot = rows_4x4(&world_from_camera);
+        let mut rot = rows_4x4(world_from_camera);
         rot[0][3] = 0.0;
         rot[1][3] = 0.0;
         rot[2][3] = 0.0;
@@ -455,9 +236,12 @@ impl CameraRenderer {
             grid2: [g.ny as f32, w as f32, h as f32, 0.0],
         };
         self.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
+        view_proj
+    }
 
-        // Terrain around the camera and the actors at this time.
-        let planes = frustum_planes(&view_proj);
+    /// Builds and uploads the terrain around the camera and the actors at time `t_s`; returns
+    /// the index count to draw.
+    fn upload_meshes(&mut self, world: &World, cam: Vector, planes: &[[f32; 4]; 5], t_s: f64) -> u32 {
         let mesh_start = std::time::Instant::now();
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut indices = std::mem::take(&mut self.scratch_indices);
@@ -466,15 +250,15 @@ impl CameraRenderer {
         terrain_vertices(
             world,
             cam,
-            &planes,
-            m.fx_px,
+            planes,
+            self.model.fx_px,
             DRAW_DISTANCE_M,
             &mut scratch,
             &mut indices,
         );
         for (k, actor) in world.actors.iter().enumerate() {
             let first = scratch.len() as u32;
-            object_triangles(&actor.object, &world.actor_pose(k, t_secs), FINE_DETAIL, &mut scratch);
+            object_triangles(&actor.object, &world.actor_pose(k, t_s), FINE_DETAIL, &mut scratch);
             indices.extend(first..scratch.len() as u32);
         }
         if scratch.len() > self.dynamic_capacity {
@@ -497,69 +281,72 @@ impl CameraRenderer {
         };
         self.scratch = scratch;
         self.scratch_indices = indices;
+        dynamic_count
+    }
 
-        let mut encoder = self
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
-        {
-            fn attach(t: &Target) -> Option<wgpu::RenderPassColorAttachment<'_>> {
-                Some(wgpu::RenderPassColorAttachment {
-                    view: &t.view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })
-            }
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("camera"),
-                color_attachments: &[attach(&self.color), attach(&self.label), attach(&self.depth_out)],
-                depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
-                    view: &self.depth,
-                    depth_ops: Some(wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(1.0),
-                        store: wgpu::StoreOp::Discard,
-                    }),
-                    stencil_ops: None,
-                }),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_bind_group(0, &self.bind_group, &[]);
-            pass.set_pipeline(&self.pipeline);
-            // Front to back, so that the depth test rejects hidden fragments before shading
-            // (llvmpipe shades on the CPU): near object tiles, then terrain and actors (built
-            // near to far), then the sky where nothing was drawn.
-            if let Some(buffer) = &self.static_buffer {
-                let mut visible: Vec<(f32, &Tile)> = self
-                    .tiles
-                    .iter()
-                    .filter_map(|tile| {
-                        let dx = cam.x - cam.x.clamp(tile.min[0], tile.max[0]);
-                        let dy = cam.y - cam.y.clamp(tile.min[1], tile.max[1]);
-                        let d = dx.hypot(dy);
-                        (d <= DRAW_DISTANCE_M && box_visible(&planes, tile.min, tile.max)).then_some((d, tile))
-                    })
-                    .collect();
-                visible.sort_by(|a, b| a.0.total_cmp(&b.0));
-                pass.set_vertex_buffer(0, buffer.slice(..));
-                for (d, tile) in visible {
-                    let (first, count) = if d < COARSE_FROM_M { tile.fine } else { tile.coarse };
-                    pass.draw(first..first + count, 0..1);
-                    self.stats.static_triangles += count as usize / 3;
-                }
-            }
-            if dynamic_count > 0 {
-                pass.set_vertex_buffer(0, self.dynamic_buffer.slice(..));
-                pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
-                pass.draw_indexed(0..dynamic_count, 0, 0..1);
-            }
-            pass.set_pipeline(&self.sky_pipeline);
-            pass.draw(0..3, 0..1);
+    /// The render pass: front to back, so that the depth test rejects hidden fragments before
+    /// shading (llvmpipe shades on the CPU): near object tiles, then terrain and actors (built
+    /// near to far), then the sky where nothing was drawn.
+    fn draw(&mut self, encoder: &mut wgpu::CommandEncoder, cam: Vector, planes: &[[f32; 4]; 5], dynamic_count: u32) {
+        fn attach(t: &Target) -> Option<wgpu::RenderPassColorAttachment<'_>> {
+            Some(wgpu::RenderPassColorAttachment {
+                view: &t.view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                    store: wgpu::StoreOp::Store,
+                },
+            })
         }
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("camera"),
+            color_attachments: &[attach(&self.color), attach(&self.label), attach(&self.depth_out)],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.depth,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Discard,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.set_pipeline(&self.pipeline);
+        if let Some(buffer) = &self.static_buffer {
+            let mut visible: Vec<(f32, &Tile)> = self
+                .tiles
+                .iter()
+                .filter_map(|tile| {
+                    let dx = cam.x - cam.x.clamp(tile.min[0], tile.max[0]);
+                    let dy = cam.y - cam.y.clamp(tile.min[1], tile.max[1]);
+                    let d = dx.hypot(dy);
+                    (d <= DRAW_DISTANCE_M && box_visible(planes, tile.min, tile.max)).then_some((d, tile))
+                })
+                .collect();
+            visible.sort_by(|a, b| a.0.total_cmp(&b.0));
+            pass.set_vertex_buffer(0, buffer.slice(..));
+            for (d, tile) in visible {
+                let (first, count) = if d < COARSE_FROM_M { tile.fine } else { tile.coarse };
+                pass.draw(first..first + count, 0..1);
+                self.stats.static_triangles += count as usize / 3;
+            }
+        }
+        if dynamic_count > 0 {
+            pass.set_vertex_buffer(0, self.dynamic_buffer.slice(..));
+            pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
+            pass.draw_indexed(0..dynamic_count, 0, 0..1);
+        }
+        pass.set_pipeline(&self.sky_pipeline);
+        pass.draw(0..3, 0..1);
+    }
+
+    /// Copies the targets into their readback buffers, submits, waits and reads them.
+    fn read_back(&self, mut encoder: wgpu::CommandEncoder) -> Result<CameraFrame, CameraError> {
+        let (w, h) = (self.model.width_px, self.model.height_px);
         for t in [&self.color, &self.label, &self.depth_out] {
             encoder.copy_texture_to_buffer(
                 wgpu::TexelCopyTextureInfo {
@@ -590,24 +377,9 @@ impl CameraRenderer {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| CameraError::Readback(e.to_string()))?;
-        let read = |t: &Target| -> Result<Vec<u8>, CameraError> {
-            let view = t
-                .readback
-                .get_mapped_range(..)
-                .map_err(|e| CameraError::Readback(format!("{e:?}")))?;
-            let row = (w * t.bytes_per_pixel) as usize;
-            let mut out = Vec::with_capacity(row * h as usize);
-            for y in 0..h as usize {
-                let start = y * t.padded_row as usize;
-                out.extend_from_slice(&view[start..start + row]);
-            }
-            drop(view);
-            t.readback.unmap();
-            Ok(out)
-        };
-        let rgba = read(&self.color)?;
-        let label = read(&self.label)?;
-        let depth_bytes = read(&self.depth_out)?;
+        let rgba = self.color.read(w, h)?;
+        let label = self.label.read(w, h)?;
+        let depth_bytes = self.depth_out.read(w, h)?;
         let rgb = rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
         let depth_m = depth_bytes
             .chunks_exact(4)

@@ -4,7 +4,7 @@ use parry3d::math::{Pose, Vector};
 use serde::{Deserialize, Serialize};
 
 use crate::class::{Class, UNKNOWN_LABEL};
-use crate::scenario::spec::{LidarPreset, LidarSpec};
+use crate::scenario::spec::LidarSpec;
 
 /// The resolved LiDAR model: a preset with the scenario's overrides applied.
 #[derive(Clone, Debug, PartialEq)]
@@ -36,14 +36,9 @@ pub struct LidarModel {
 impl LidarModel {
     /// Resolves a scenario's LiDAR at the given rotation rate.
     pub fn from_spec(spec: &LidarSpec, rotation_hz: f32) -> LidarModel {
-        let (beams, columns, top, bottom) = match spec.preset {
-            LidarPreset::Os1_64 => (64, 2048, 17.0, -16.4),
-            LidarPreset::Beams16 => (16, 1800, 15.0, -15.0),
-            LidarPreset::Beams32 => (32, 2048, 16.6, -16.6),
-            LidarPreset::Beams128 => (128, 2048, 22.5, -22.5),
-        };
-        let beams = spec.beams.map_or(beams, |b| b as usize);
-        let columns = spec.columns.map_or(columns, |c| c as usize);
+        let (beams, columns, top, bottom) = spec.preset.geometry();
+        let beams = spec.beams.unwrap_or(beams) as usize;
+        let columns = spec.columns.unwrap_or(columns) as usize;
         let top: f32 = spec.elevation_max_deg.unwrap_or(top);
         let bottom: f32 = spec.elevation_min_deg.unwrap_or(bottom);
         let elevations_rad = (0..beams)
