@@ -3,6 +3,7 @@
 //! the chassis's, so the vehicle pitches and rolls with the terrain.
 
 use parry3d::math::{Pose, Rot3, Vector};
+use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::prelude::*;
@@ -91,56 +92,7 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
         .expect("the scenario check guarantees a road loop");
     let path = route_path(road, route);
     let dt = 1.0 / spec.physics_rate_hz;
-    let mut pw = PhysicsWorld::new();
-    pw.gravity = Vector::new(0.0, 0.0, -9.81);
-    pw.integration_parameters.dt = dt;
-    pw.colliders.insert(
-        ColliderBuilder::new(SharedShape::new(world.terrain.clone()))
-            .position(world.world_from_terrain)
-            .friction(0.9),
-    );
-
-    // The chassis at the path's start, heading along it, a little above the road.
-    let (p0, p1) = (path[0], path[4.min(path.len() - 1)]);
-    let yaw = (p1[1] - p0[1]).atan2(p1[0] - p0[0]);
-    let z0 = world.height_at_clamped(p0[0], p0[1]) + WHEEL_RADIUS_M + SUSPENSION_REST_M + 0.2;
-    let start = Pose::from_parts(Vector::new(p0[0], p0[1], z0), Rot3::from_rotation_z(yaw));
-    let body = pw.bodies.insert(
-        RigidBodyBuilder::dynamic()
-            .pose(start)
-            .can_sleep(false)
-            .angular_damping(0.5)
-            .build(),
-    );
-    let volume = 8.0 * CHASSIS_HALF[0] * CHASSIS_HALF[1] * CHASSIS_HALF[2];
-    pw.colliders.insert_with_parent(
-        ColliderBuilder::cuboid(CHASSIS_HALF[0], CHASSIS_HALF[1], CHASSIS_HALF[2]).density(CHASSIS_MASS_KG / volume),
-        body,
-        &mut pw.bodies,
-    );
-    let mut vehicle = DynamicRayCastVehicleController::new(body);
-    vehicle.index_up_axis = 2;
-    vehicle.index_forward_axis = 0;
-    let tuning = WheelTuning {
-        suspension_stiffness: 22.0,
-        suspension_compression: 2.5,
-        suspension_damping: 3.5,
-        max_suspension_travel: 0.5,
-        friction_slip: 2.5,
-        max_suspension_force: 40_000.0,
-        side_friction_stiffness: 1.0,
-    };
-    for (x, y) in [(0.5, 0.5), (0.5, -0.5), (-0.5, 0.5), (-0.5, -0.5)] {
-        vehicle.add_wheel(
-            Vector::new(x * WHEEL_BASE_M, y * TRACK_M, -CHASSIS_HALF[2] + 0.1),
-            Vector::NEG_Z,
-            Vector::NEG_Y,
-            SUSPENSION_REST_M,
-            WHEEL_RADIUS_M,
-            &tuning,
-        );
-    }
-
+    let mut vehicle = Vehicle::spawn(world, &path, dt);
     let frame_dt = 1.0 / spec.frame_rate_hz as f64;
     let settle_s = 1.0;
     let total_s = settle_s + spec.frames as f64 * frame_dt;
@@ -154,49 +106,18 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
         path: path.clone(),
     };
     let mut nearest = 0usize;
-    let mut speed_integral = 0.0f32;
     for step in 0..steps {
         let t = step as f64 * dt as f64;
-        let pose = *pw.bodies[body].position();
+        let pose = *vehicle.pw.bodies[vehicle.body].position();
         out.steps.push((t - settle_s, pose));
-        // Pure pursuit towards a point a speed-dependent distance ahead on the path.
         let p = [pose.translation.x, pose.translation.y];
         nearest = advance_nearest(&path, nearest, p);
-        let lookahead = (0.9 * spec.speed_mps).max(4.0);
-        let target = point_ahead(&path, nearest, lookahead);
-        let local = pose.inverse() * Vector::new(target[0], target[1], pose.translation.z);
-        let alpha = local.y.atan2(local.x);
-        let steer = (2.0 * WHEEL_BASE_M * alpha.sin() / lookahead)
-            .atan()
-            .clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
-        let speed = pw.bodies[body].linvel().dot(pose.rotation * Vector::X);
         let driving = t >= settle_s * 0.5;
-        // A PI speed controller (the integral carries the vehicle up slopes).
-        let error = spec.speed_mps - speed;
-        if driving {
-            speed_integral = (speed_integral + error * dt).clamp(-5.0, 5.0);
-        }
-        let engine = if driving {
-            (1500.0 * error + 800.0 * speed_integral).clamp(-MAX_ENGINE_N, MAX_ENGINE_N)
-        } else {
-            0.0
-        };
-        for (k, wheel) in vehicle.wheels_mut().iter_mut().enumerate() {
-            wheel.steering = if k < 2 { steer } else { 0.0 };
-            wheel.engine_force = engine;
-            wheel.brake = if driving { 0.0 } else { 50.0 };
-        }
-        let filter = QueryFilter::exclude_dynamic().exclude_rigid_body(body);
-        let queries = pw.broad_phase.as_query_pipeline_mut(
-            pw.narrow_phase.query_dispatcher(),
-            &mut pw.bodies,
-            &mut pw.colliders,
-            filter,
-        );
-        vehicle.update_vehicle(dt, queries);
-        pw.step();
+        vehicle.control(&pose, &path, nearest, spec.speed_mps, driving, dt);
+        vehicle.step(dt);
         if t >= settle_s {
             let contact = vehicle
+                .controller
                 .wheels()
                 .iter()
                 .filter(|w| w.raycast_info().is_in_contact)
@@ -207,25 +128,142 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
             out.min_clearance_m = out.min_clearance_m.min(pose.translation.z - CHASSIS_HALF[2] - ground);
         }
     }
-    // Frames at the sensor rate, after settling; SLAM drift as a random walk per metre driven.
     let mut rng = stream(crate::rng::mix(world.spec.seed, sequence), Stream::Drive);
+    out.frames = frame_poses(&out, spec, base_from_lidar, &mut rng);
+    out
+}
+
+/// The vehicle in its physics world: the terrain collider, the chassis and the ray-cast wheels.
+struct Vehicle {
+    pw: PhysicsWorld,
+    body: RigidBodyHandle,
+    controller: DynamicRayCastVehicleController,
+    /// The speed controller's integral of the error, m.
+    speed_integral: f32,
+}
+
+impl Vehicle {
+    /// The chassis at the path's start, heading along it, a little above the road.
+    fn spawn(world: &World, path: &[[f32; 2]], dt: f32) -> Vehicle {
+        let mut pw = PhysicsWorld::new();
+        pw.gravity = Vector::new(0.0, 0.0, -9.81);
+        pw.integration_parameters.dt = dt;
+        pw.colliders.insert(
+            ColliderBuilder::new(SharedShape::new(world.terrain.clone()))
+                .position(world.world_from_terrain)
+                .friction(0.9),
+        );
+        let (p0, p1) = (path[0], path[4.min(path.len() - 1)]);
+        let yaw = (p1[1] - p0[1]).atan2(p1[0] - p0[0]);
+        let z0 = world.height_at_clamped(p0[0], p0[1]) + WHEEL_RADIUS_M + SUSPENSION_REST_M + 0.2;
+        let start = Pose::from_parts(Vector::new(p0[0], p0[1], z0), Rot3::from_rotation_z(yaw));
+        let body = pw.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(start)
+                .can_sleep(false)
+                .angular_damping(0.5)
+                .build(),
+        );
+        let volume = 8.0 * CHASSIS_HALF[0] * CHASSIS_HALF[1] * CHASSIS_HALF[2];
+        pw.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(CHASSIS_HALF[0], CHASSIS_HALF[1], CHASSIS_HALF[2])
+                .density(CHASSIS_MASS_KG / volume),
+            body,
+            &mut pw.bodies,
+        );
+        let mut controller = DynamicRayCastVehicleController::new(body);
+        controller.index_up_axis = 2;
+        controller.index_forward_axis = 0;
+        let tuning = WheelTuning {
+            suspension_stiffness: 22.0,
+            suspension_compression: 2.5,
+            suspension_damping: 3.5,
+            max_suspension_travel: 0.5,
+            friction_slip: 2.5,
+            max_suspension_force: 40_000.0,
+            side_friction_stiffness: 1.0,
+        };
+        for (x, y) in [(0.5, 0.5), (0.5, -0.5), (-0.5, 0.5), (-0.5, -0.5)] {
+            controller.add_wheel(
+                Vector::new(x * WHEEL_BASE_M, y * TRACK_M, -CHASSIS_HALF[2] + 0.1),
+                Vector::NEG_Z,
+                Vector::NEG_Y,
+                SUSPENSION_REST_M,
+                WHEEL_RADIUS_M,
+                &tuning,
+            );
+        }
+        Vehicle {
+            pw,
+            body,
+            controller,
+            speed_integral: 0.0,
+        }
+    }
+
+    /// Pure pursuit towards a point a speed-dependent distance ahead on the path, and a PI
+    /// speed controller (the integral carries the vehicle up slopes); brakes until `driving`.
+    fn control(&mut self, pose: &Pose, path: &[[f32; 2]], nearest: usize, speed_mps: f32, driving: bool, dt: f32) {
+        let lookahead = (0.9 * speed_mps).max(4.0);
+        let target = point_ahead(path, nearest, lookahead);
+        let local = pose.inverse() * Vector::new(target[0], target[1], pose.translation.z);
+        let alpha = local.y.atan2(local.x);
+        let steer = (2.0 * WHEEL_BASE_M * alpha.sin() / lookahead)
+            .atan()
+            .clamp(-MAX_STEER_RAD, MAX_STEER_RAD);
+        let speed = self.pw.bodies[self.body].linvel().dot(pose.rotation * Vector::X);
+        let error = speed_mps - speed;
+        if driving {
+            self.speed_integral = (self.speed_integral + error * dt).clamp(-5.0, 5.0);
+        }
+        let engine = if driving {
+            (1500.0 * error + 800.0 * self.speed_integral).clamp(-MAX_ENGINE_N, MAX_ENGINE_N)
+        } else {
+            0.0
+        };
+        for (k, wheel) in self.controller.wheels_mut().iter_mut().enumerate() {
+            wheel.steering = if k < 2 { steer } else { 0.0 };
+            wheel.engine_force = engine;
+            wheel.brake = if driving { 0.0 } else { 50.0 };
+        }
+    }
+
+    /// One physics step: the wheels' ray casts, then the world.
+    fn step(&mut self, dt: f32) {
+        let pw = &mut self.pw;
+        let filter = QueryFilter::exclude_dynamic().exclude_rigid_body(self.body);
+        let queries = pw.broad_phase.as_query_pipeline_mut(
+            pw.narrow_phase.query_dispatcher(),
+            &mut pw.bodies,
+            &mut pw.colliders,
+            filter,
+        );
+        self.controller.update_vehicle(dt, queries);
+        pw.step();
+    }
+}
+
+/// Frames at the sensor rate, after settling, with SLAM drift as a random walk per metre driven.
+fn frame_poses(drive: &Drive, spec: &DriveSpec, base_from_lidar: Pose, rng: &mut ChaCha8Rng) -> Vec<FramePose> {
+    let frame_dt = 1.0 / spec.frame_rate_hz as f64;
     let (pos_sd, yaw_sd) = (spec.pose_drift_m_per_m, spec.yaw_drift_deg_per_m.to_radians());
     let (mut drift_xy, mut drift_yaw) = ([0.0f32; 2], 0.0f32);
     let mut last: Option<Vector> = None;
+    let mut frames = Vec::with_capacity(spec.frames as usize);
     for f in 0..spec.frames as usize {
         let stamp_s = f as f64 * frame_dt;
-        let world_from_base = out.world_from_base_at(stamp_s);
+        let world_from_base = drive.world_from_base_at(stamp_s);
         let world_from_lidar = world_from_base * base_from_lidar;
         if let Some(prev) = last {
             // A random walk: the spread grows with the square root of the distance driven.
             let sqrt_metres = (world_from_lidar.translation - prev).length().sqrt();
             if pos_sd > 0.0 {
                 let n = Normal::new(0.0, pos_sd * sqrt_metres).expect("finite");
-                drift_xy[0] += n.sample(&mut rng);
-                drift_xy[1] += n.sample(&mut rng);
+                drift_xy[0] += n.sample(rng);
+                drift_xy[1] += n.sample(rng);
             }
             if yaw_sd > 0.0 {
-                drift_yaw += Normal::new(0.0, yaw_sd * sqrt_metres).expect("finite").sample(&mut rng);
+                drift_yaw += Normal::new(0.0, yaw_sd * sqrt_metres).expect("finite").sample(rng);
             }
         }
         last = Some(world_from_lidar.translation);
@@ -233,14 +271,14 @@ pub fn drive(world: &World, spec: &DriveSpec, route: Route, base_from_lidar: Pos
             Vector::new(drift_xy[0], drift_xy[1], 0.0),
             Rot3::from_rotation_z(drift_yaw),
         );
-        out.frames.push(FramePose {
+        frames.push(FramePose {
             stamp_s,
             exact_world_from_base: world_from_base,
             exact_world_from_lidar: world_from_lidar,
             slam_world_from_lidar: drift * world_from_lidar,
         });
     }
-    out
+    frames
 }
 
 /// The loop's centreline from the route's start, once round plus a margin, in its direction.

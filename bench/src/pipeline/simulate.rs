@@ -7,7 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
-use sim::drive::routes;
+use sim::drive::{Drive, Route, routes};
 use sim::record::mcap::Recorder;
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
@@ -50,17 +50,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     let world = World::generate(&spec.world);
     let world_s = start.elapsed().as_secs_f64();
     let mut sim = Simulator::new(&world, spec)?;
-    let (train, eval) = routes(spec.split.train_sequences, spec.split.eval_sequences);
-    let plan: Vec<(String, &str, sim::drive::Route)> = train
-        .iter()
-        .enumerate()
-        .map(|(k, r)| (format!("train_{k:02}"), "train", *r))
-        .chain(
-            eval.iter()
-                .enumerate()
-                .map(|(k, r)| (format!("eval_{k:02}"), "eval", *r)),
-        )
-        .collect();
+    let plan = plan(spec.split.train_sequences, spec.split.eval_sequences);
     let total = plan.len() * spec.drive.frames as usize;
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
@@ -70,55 +60,14 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     );
     let sense_start = Instant::now();
     let mut sequences = Vec::new();
-    let mut times: [Vec<f64>; 3] = Default::default();
-    for (seq_index, (name, role, route)) in plan.iter().enumerate() {
-        bar.set_message(name.clone());
-        let drive = sim.drive(*route, seq_index as u64);
-        let path = seq_dir.join(format!("{name}.mcap"));
-        let base_from_lidar = sim.lidar.base_from_lidar;
-        // Recording (protobuf encoding, zstd) runs on its own thread, one frame behind sensing.
-        let frames = std::thread::scope(|scope| -> Result<Vec<sim::Frame>> {
-            // `None` aborts: the temporary file is removed, nothing is renamed into place.
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Option<sim::Frame>>(2);
-            let writer = scope.spawn(|| -> Result<Vec<sim::Frame>> {
-                let mut recorder = Recorder::create(&path)?;
-                let mut kept = Vec::new();
-                for frame in rx {
-                    let Some(frame) = frame else {
-                        recorder.abandon();
-                        anyhow::bail!("recording of {} abandoned", path.display());
-                    };
-                    recorder.write(&frame, &base_from_lidar)?;
-                    if rellis {
-                        kept.push(frame);
-                    }
-                }
-                recorder.finish()?;
-                Ok(kept)
-            });
-            for i in 0..drive.frames.len() {
-                let frame = match sim.frame(&drive, i, seq_index as u64) {
-                    Ok(frame) => frame,
-                    Err(e) => {
-                        let _ = tx.send(None);
-                        return Err(e.into());
-                    }
-                };
-                for (k, ms) in sim.last_times_ms.iter().enumerate() {
-                    times[k].push(*ms);
-                }
-                if tx.send(Some(frame)).is_err() {
-                    break; // the writer failed: its error is reported below
-                }
-                bar.inc(1);
-            }
-            drop(tx);
-            writer
-                .join()
-                .map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
-        })?;
+    let mut times = StageTimes::default();
+    for (seq_index, s) in plan.iter().enumerate() {
+        bar.set_message(s.name.clone());
+        let drive = sim.drive(s.route, seq_index as u64);
+        let path = seq_dir.join(format!("{}.mcap", s.name));
+        let frames = record(&mut sim, &drive, seq_index as u64, &path, rellis, &bar, &mut times)?;
         if rellis {
-            sim::record::rellis::export(&out.join("rellis").join(name), &frames)?;
+            sim::record::rellis::export(&out.join("rellis").join(&s.name), &frames)?;
         }
         let length = drive
             .frames
@@ -126,8 +75,8 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
             .map(|w| (w[1].exact_world_from_lidar.translation - w[0].exact_world_from_lidar.translation).length())
             .sum();
         sequences.push(SequenceSummary {
-            name: name.clone(),
-            role: role.to_string(),
+            name: s.name.clone(),
+            role: s.role.to_string(),
             frames: drive.frames.len(),
             path_length_m: length,
             max_path_error_m: drive.max_path_error_m,
@@ -137,12 +86,6 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     }
     bar.finish_and_clear();
     let sensing_s = sense_start.elapsed().as_secs_f64();
-    let [lidar, camera, truth] = times;
-    let latency = vec![
-        latency("LiDAR scan", lidar),
-        latency("camera render", camera),
-        latency("BEV truth", truth),
-    ];
     let summary = SimulateSummary {
         scenario: scenario.name.clone(),
         adapter: sim.adapter_name().to_string(),
@@ -151,8 +94,101 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         sensing_s,
         frames_per_s: total as f64 / sensing_s.max(1e-9),
         world_s,
-        latency,
+        latency: vec![
+            latency("LiDAR scan", times.lidar_ms),
+            latency("camera render", times.camera_ms),
+            latency("BEV truth", times.truth_ms),
+        ],
     };
     png::write_atomic(&out.join("simulate.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
+}
+
+/// One sequence to drive and record.
+struct SequencePlan {
+    name: String,
+    role: &'static str,
+    route: Route,
+}
+
+/// The sequences of a split: `train_NN` driven forward, `eval_NN` the other way round.
+fn plan(train: u32, eval: u32) -> Vec<SequencePlan> {
+    let (train, eval) = routes(train, eval);
+    let seq = |role: &'static str| {
+        move |(k, route): (usize, &Route)| SequencePlan {
+            name: format!("{role}_{k:02}"),
+            role,
+            route: *route,
+        }
+    };
+    train
+        .iter()
+        .enumerate()
+        .map(seq("train"))
+        .chain(eval.iter().enumerate().map(seq("eval")))
+        .collect()
+}
+
+/// Per-frame times of the simulator's stages, milliseconds.
+#[derive(Default)]
+struct StageTimes {
+    lidar_ms: Vec<f64>,
+    camera_ms: Vec<f64>,
+    truth_ms: Vec<f64>,
+}
+
+/// Senses every frame of a drive and records it to `path`. Recording (protobuf encoding, zstd)
+/// runs on its own thread, one frame behind sensing; on an error the temporary file is removed
+/// and nothing is renamed into place. Returns the frames when `keep` (for the RELLIS export).
+fn record(
+    sim: &mut Simulator,
+    drive: &Drive,
+    sequence: u64,
+    path: &Path,
+    keep: bool,
+    bar: &ProgressBar,
+    times: &mut StageTimes,
+) -> Result<Vec<sim::Frame>> {
+    let base_from_lidar = sim.lidar.base_from_lidar;
+    std::thread::scope(|scope| -> Result<Vec<sim::Frame>> {
+        // `None` aborts the recording.
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Option<sim::Frame>>(2);
+        let writer = scope.spawn(|| -> Result<Vec<sim::Frame>> {
+            let mut recorder = Recorder::create(path)?;
+            let mut kept = Vec::new();
+            for frame in rx {
+                let Some(frame) = frame else {
+                    recorder.abandon();
+                    anyhow::bail!("recording of {} abandoned", path.display());
+                };
+                recorder.write(&frame, &base_from_lidar)?;
+                if keep {
+                    kept.push(frame);
+                }
+            }
+            recorder.finish()?;
+            Ok(kept)
+        });
+        for i in 0..drive.frames.len() {
+            let frame = match sim.frame(drive, i, sequence) {
+                Ok(frame) => frame,
+                Err(e) => {
+                    let _ = tx.send(None);
+                    return Err(e.into());
+                }
+            };
+            let [lidar, camera, truth] = sim.last_times_ms;
+            times.lidar_ms.push(lidar);
+            times.camera_ms.push(camera);
+            times.truth_ms.push(truth);
+            if tx.send(Some(frame)).is_err() {
+                break; // the writer failed: its error is reported below
+            }
+            bar.inc(1);
+        }
+        drop(tx);
+        writer
+            .join()
+            .map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
+    })
 }

@@ -116,34 +116,54 @@ impl Site<'_> {
 
 /// Places every static object and plant, numbering instances from `first_instance`.
 pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
-    let mut objects = Vec::new();
-    let mut occ = Occupancy::default();
-    let mut next_id = first_instance;
-    let mut push = |objects: &mut Vec<Object>,
-                    occ: &mut Occupancy,
-                    kind,
-                    pose: Pose,
-                    (shape, r): (SharedShape, f32),
-                    occupied_r: f32| {
-        occ.insert(pose.translation.x, pose.translation.y, occupied_r);
-        objects.push(Object {
-            instance_id: next_id,
+    let mut p = Placer {
+        objects: Vec::new(),
+        occ: Occupancy::default(),
+        next_id: first_instance,
+    };
+    let seed = site.spec.seed;
+    // Buildings first (they need the most room), then fences, poles, rocks and logs, all from
+    // one stream; trees and bushes from their own, gathered by the same grove field.
+    let mut rng = stream(seed, Stream::Statics);
+    place_buildings(site, &mut p, &mut rng);
+    place_fences(site, &mut p, &mut rng);
+    place_poles(site, &mut p, &mut rng);
+    place_rocks(site, &mut p, &mut rng);
+    place_logs(site, &mut p, &mut rng);
+    let grove = Fbm::new(field_seed(seed, Stream::Trees, 0), 45.0, 3, 0.5);
+    place_trees(site, &mut p, &grove, &mut stream(seed, Stream::Trees));
+    place_bushes(site, &mut p, &grove, &mut stream(seed, Stream::Bushes));
+    p.objects
+}
+
+/// The objects placed so far, the ground they take and the next instance id.
+struct Placer {
+    objects: Vec<Object>,
+    occ: Occupancy,
+    next_id: u32,
+}
+
+impl Placer {
+    /// Adds an object at `pose` taking a circle of `occupied_r` on the ground.
+    fn push(&mut self, kind: ObjectKind, pose: Pose, (shape, r): (SharedShape, f32), occupied_r: f32) {
+        self.occ.insert(pose.translation.x, pose.translation.y, occupied_r);
+        self.objects.push(Object {
+            instance_id: self.next_id,
             kind,
             world_from_object: pose,
             shape,
             footprint_radius_m: r,
         });
-        next_id += 1;
-    };
-    let spec = site.spec;
-    let veg = &spec.vegetation;
-    let area = site.area_ha();
+        self.next_id += 1;
+    }
+}
 
-    // Buildings first (they need the most room), near the roads.
-    let mut rng = stream(spec.seed, Stream::Statics);
+/// Buildings first (they need the most room), near the roads.
+fn place_buildings(site: &Site, p: &mut Placer, rng: &mut ChaCha8Rng) {
+    let spec = site.spec;
     for _ in 0..spec.objects.buildings {
         for _ in 0..400 {
-            let (x, y) = site.random_point(&mut rng);
+            let (x, y) = site.random_point(rng);
             let (l, w, h) = (
                 rng.random_range(4.0..9.0),
                 rng.random_range(3.0..6.0),
@@ -151,13 +171,12 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             );
             let r = (l * 0.5f32 + 0.4).hypot(w * 0.5 + 0.4);
             let d = site.road_edge_distance(x, y);
-            if !strictly_between(d, r + 3.0, r + 25.0) || !site.ground_ok(x, y, r, 3.0) || !occ.is_free(x, y, r + 1.0) {
+            if !strictly_between(d, r + 3.0, r + 25.0) || !site.ground_ok(x, y, r, 3.0) || !p.occ.is_free(x, y, r + 1.0)
+            {
                 continue;
             }
             let z = site.base_height(x, y, r);
-            push(
-                &mut objects,
-                &mut occ,
+            p.push(
                 ObjectKind::Building,
                 pose_xyz_yaw(x, y, z, rng.random_range(0.0..std::f32::consts::PI)),
                 shapes::building(l, w, h),
@@ -166,7 +185,11 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             break;
         }
     }
-    // Fences: lines in the fields, some parallel to a road.
+}
+
+/// Fences: lines in the fields, some parallel to a road.
+fn place_fences(site: &Site, p: &mut Placer, rng: &mut ChaCha8Rng) {
+    let spec = site.spec;
     for _ in 0..spec.objects.fences {
         for _ in 0..400 {
             let len = rng.random_range(8.0..30.0);
@@ -179,35 +202,32 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
                 let off = road.width_m * 0.5 + spec.roads.shoulder_m + rng.random_range(2.5..5.0);
                 (a[0] - side * off * yaw.sin(), a[1] + side * off * yaw.cos(), yaw)
             } else {
-                let (x, y) = site.random_point(&mut rng);
+                let (x, y) = site.random_point(rng);
                 (x, y, rng.random_range(0.0..std::f32::consts::PI))
             };
             // Check along the line, not only its middle.
             let ok = (0..=4).all(|k| {
                 let t = (k as f32 / 4.0 - 0.5) * len;
                 let (px, py) = (x + t * yaw.cos(), y + t * yaw.sin());
-                site.ground_ok(px, py, 0.5, 1.0) && occ.is_free(px, py, 0.5)
+                site.ground_ok(px, py, 0.5, 1.0) && p.occ.is_free(px, py, 0.5)
             });
             if !ok {
                 continue;
             }
             let z = site.base_height(x, y, 0.0);
-            push(
-                &mut objects,
-                &mut occ,
-                ObjectKind::Fence,
-                pose_xyz_yaw(x, y, z, yaw),
-                shapes::fence(len),
-                0.0,
-            );
+            p.push(ObjectKind::Fence, pose_xyz_yaw(x, y, z, yaw), shapes::fence(len), 0.0);
             for k in 0..=8 {
                 let t = (k as f32 / 8.0 - 0.5) * len;
-                occ.insert(x + t * yaw.cos(), y + t * yaw.sin(), 0.3);
+                p.occ.insert(x + t * yaw.cos(), y + t * yaw.sin(), 0.3);
             }
             break;
         }
     }
-    // Poles along the roads.
+}
+
+/// Poles along the roads.
+fn place_poles(site: &Site, p: &mut Placer, rng: &mut ChaCha8Rng) {
+    let spec = site.spec;
     for _ in 0..spec.objects.poles {
         if site.roads.is_empty() {
             break;
@@ -221,13 +241,11 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             let off = road.width_m * 0.5 + spec.roads.shoulder_m + rng.random_range(0.8..2.5);
             let (x, y) = (a[0] - side * off * yaw.sin(), a[1] + side * off * yaw.cos());
             let r = rng.random_range(0.08..0.16);
-            if !site.ground_ok(x, y, r, 0.3) || !occ.is_free(x, y, r + 0.5) {
+            if !site.ground_ok(x, y, r, 0.3) || !p.occ.is_free(x, y, r + 0.5) {
                 continue;
             }
             let z = site.base_height(x, y, r);
-            push(
-                &mut objects,
-                &mut occ,
+            p.push(
                 ObjectKind::Pole,
                 pose_xyz_yaw(x, y, z, 0.0),
                 shapes::pole(rng.random_range(3.5..7.5), r),
@@ -236,14 +254,19 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             break;
         }
     }
-    // Rocks, more of them on rubble.
+}
+
+/// Rocks, more of them on rubble.
+fn place_rocks(site: &Site, p: &mut Placer, rng: &mut ChaCha8Rng) {
+    let spec = site.spec;
+    let area = site.area_ha();
     let rocks = (spec.objects.rock_density_per_ha * area).round() as usize;
     let mut placed = 0;
     for _ in 0..rocks * 30 {
         if placed == rocks {
             break;
         }
-        let (x, y) = site.random_point(&mut rng);
+        let (x, y) = site.random_point(rng);
         let on_rubble = site
             .grid
             .nearest(x, y)
@@ -264,13 +287,11 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             .collect();
         let Some(shape) = shapes::rock(&points) else { continue };
         let shape_r = shape.1;
-        if !site.ground_ok(x, y, shape_r, 0.5) || !occ.is_free(x, y, shape_r) {
+        if !site.ground_ok(x, y, shape_r, 0.5) || !p.occ.is_free(x, y, shape_r) {
             continue;
         }
         let z = site.base_height(x, y, shape_r);
-        push(
-            &mut objects,
-            &mut occ,
+        p.push(
             ObjectKind::Rock,
             pose_xyz_yaw(x, y, z, rng.random_range(0.0..std::f32::consts::TAU)),
             shape,
@@ -278,22 +299,25 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
         );
         placed += 1;
     }
-    // Logs.
+}
+
+/// Logs.
+fn place_logs(site: &Site, p: &mut Placer, rng: &mut ChaCha8Rng) {
+    let spec = site.spec;
+    let area = site.area_ha();
     let logs = (spec.objects.log_density_per_ha * area).round() as usize;
     let mut placed = 0;
     for _ in 0..logs * 30 {
         if placed == logs {
             break;
         }
-        let (x, y) = site.random_point(&mut rng);
+        let (x, y) = site.random_point(rng);
         let (len, rad) = (rng.random_range(2.5f32..8.0), rng.random_range(0.12f32..0.35));
-        if !site.ground_ok(x, y, len * 0.5, 0.5) || !occ.is_free(x, y, len * 0.5) {
+        if !site.ground_ok(x, y, len * 0.5, 0.5) || !p.occ.is_free(x, y, len * 0.5) {
             continue;
         }
         let z = site.base_height(x, y, len * 0.5);
-        push(
-            &mut objects,
-            &mut occ,
+        p.push(
             ObjectKind::Log,
             pose_xyz_yaw(x, y, z, rng.random_range(0.0..std::f32::consts::PI)),
             shapes::log(len, rad),
@@ -301,17 +325,19 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
         );
         placed += 1;
     }
+}
 
-    // Trees, gathered into groves by a noise field.
-    let grove = Fbm::new(field_seed(spec.seed, Stream::Trees, 0), 45.0, 3, 0.5);
-    let mut rng = stream(spec.seed, Stream::Trees);
+/// Trees, gathered into groves by a noise field.
+fn place_trees(site: &Site, p: &mut Placer, grove: &Fbm, rng: &mut ChaCha8Rng) {
+    let veg = &site.spec.vegetation;
+    let area = site.area_ha();
     let trees = (veg.tree_density_per_ha * area).round() as usize;
     let mut placed = 0;
     for _ in 0..trees * 40 {
         if placed == trees {
             break;
         }
-        let (x, y) = site.random_point(&mut rng);
+        let (x, y) = site.random_point(rng);
         let g = (0.5 + grove.get(x, y) / 0.6).clamp(0.0, 1.0);
         let accept = (1.0 - veg.clustering) + veg.clustering * g * g;
         if rng.random::<f32>() > accept {
@@ -321,13 +347,11 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
         let conifer = rng.random_bool(0.4);
         let trunk_r = (0.012 * h + 0.08).min(0.6);
         // Crowns may touch; trunks keep 1 m apart.
-        if !site.ground_ok(x, y, trunk_r, veg.road_clearance_m) || !occ.is_free(x, y, trunk_r + 0.5) {
+        if !site.ground_ok(x, y, trunk_r, veg.road_clearance_m) || !p.occ.is_free(x, y, trunk_r + 0.5) {
             continue;
         }
         let z = site.base_height(x, y, trunk_r);
-        push(
-            &mut objects,
-            &mut occ,
+        p.push(
             ObjectKind::Tree,
             pose_xyz_yaw(x, y, z, 0.0),
             shapes::tree(h, conifer),
@@ -335,15 +359,19 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
         );
         placed += 1;
     }
-    // Bushes: at grove edges and along the road's margins.
-    let mut rng = stream(spec.seed, Stream::Bushes);
+}
+
+/// Bushes: at grove edges and along the road's margins.
+fn place_bushes(site: &Site, p: &mut Placer, grove: &Fbm, rng: &mut ChaCha8Rng) {
+    let veg = &site.spec.vegetation;
+    let area = site.area_ha();
     let bushes = (veg.bush_density_per_ha * area).round() as usize;
     let mut placed = 0;
     for _ in 0..bushes * 40 {
         if placed == bushes {
             break;
         }
-        let (x, y) = site.random_point(&mut rng);
+        let (x, y) = site.random_point(rng);
         let g = (0.5 + grove.get(x, y) / 0.6).clamp(0.0, 1.0);
         let edge = 1.0 - (2.0 * g - 1.0).abs();
         if rng.random::<f32>() > 0.35 + 0.65 * edge {
@@ -360,19 +388,11 @@ pub fn place_all(site: &Site, first_instance: u32) -> Vec<Object> {
             })
             .collect();
         let (shape, r) = shapes::bush(h, &lobes);
-        if !site.ground_ok(x, y, r, veg.road_clearance_m * 0.5) || !occ.is_free(x, y, r * 0.8) {
+        if !site.ground_ok(x, y, r, veg.road_clearance_m * 0.5) || !p.occ.is_free(x, y, r * 0.8) {
             continue;
         }
         let z = site.base_height(x, y, r);
-        push(
-            &mut objects,
-            &mut occ,
-            ObjectKind::Bush,
-            pose_xyz_yaw(x, y, z, 0.0),
-            (shape, r),
-            r * 0.8,
-        );
+        p.push(ObjectKind::Bush, pose_xyz_yaw(x, y, z, 0.0), (shape, r), r * 0.8);
         placed += 1;
     }
-    objects
 }

@@ -78,7 +78,7 @@ pub(crate) fn frame_bindings(
     });
     let ground: Vec<u8> = world.ground.iter().map(|c| c.index()).collect();
     let class_texture = device.create_texture_with_data(
-        &queue,
+        queue,
         &wgpu::TextureDescriptor {
             label: Some("ground classes"),
             size: wgpu::Extent3d {
@@ -149,7 +149,7 @@ pub(crate) fn pipelines(
     });
     let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some("camera"),
-        bind_group_layouts: &[Some(&layout)],
+        bind_group_layouts: &[Some(layout)],
         immediate_size: 0,
     });
     let targets = [
