@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Result;
-use bench::options::{RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval};
+use bench::options::{PresetArg, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval};
 use bench::pipeline::segmenter::ImageSegmenter;
 use bench::pipeline::{ablate, predict, pseudo, run, simulate, split, train};
 use bench::report::{console, table};
@@ -33,6 +33,9 @@ enum Command {
         /// Output folder; default `runs/NAME`.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Network preset (BEV grid, voxels, channels); default: the scenario's `[pipeline] preset`.
+        #[arg(long, value_enum)]
+        preset: Option<PresetArg>,
         #[command(flatten)]
         options: RunOptions,
     },
@@ -137,6 +140,9 @@ enum Command {
         /// Output folder; default `runs/NAME-ablate`.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Network preset (BEV grid, voxels, channels); default: the scenario's `[pipeline] preset`.
+        #[arg(long, value_enum)]
+        preset: Option<PresetArg>,
         #[command(flatten)]
         options: RunOptions,
     },
@@ -165,6 +171,14 @@ fn load(path: &Option<PathBuf>) -> Result<Scenario> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::embedded_default(),
     })
+}
+
+/// The scenario with `--preset` applied (it is stored resolved beside the results).
+fn with_preset(mut scenario: Scenario, preset: Option<PresetArg>) -> Scenario {
+    if let Some(p) = preset {
+        scenario.spec.pipeline.preset = p.into();
+    }
+    scenario
 }
 
 /// `runs/NAME[/sub]` unless `--out` says otherwise.
@@ -209,12 +223,22 @@ fn predict_command(recordings: &Path, labels: &Path, model: &Path, out: &Path, w
 
 fn dispatch(command: Command) -> Result<()> {
     match command {
-        Command::Run { scenario, out, options } => {
-            let scenario = load(&scenario)?;
+        Command::Run {
+            scenario,
+            out,
+            preset,
+            options,
+        } => {
+            let scenario = with_preset(load(&scenario)?, preset);
             run::run(&scenario, &out_or(out, &scenario, ""), &options)?;
         }
-        Command::Ablate { scenario, out, options } => {
-            let scenario = load(&scenario)?;
+        Command::Ablate {
+            scenario,
+            out,
+            preset,
+            options,
+        } => {
+            let scenario = with_preset(load(&scenario)?, preset);
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-ablate", scenario.name)));
             let md = ablate::run(&scenario, &out, &options)?;
             println!("{md}");
@@ -287,6 +311,7 @@ fn main() -> ExitCode {
     let command = cli.command.unwrap_or(Command::Run {
         scenario: None,
         out: None,
+        preset: None,
         options: RunOptions::default(),
     });
     match dispatch(command) {
