@@ -7,7 +7,9 @@ pub fn scenario(text: &str) -> Scenario {
     Scenario::from_toml_str(text, "<test>", "test").unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// A flat, empty world specification: grass only, no roads, objects or actors.
+/// A flat, empty world specification: grass only, no roads, objects or actors. Parsed, not
+/// checked as a whole scenario: with no road loop there is nothing to drive, and the tests that
+/// use it only cast rays at the world.
 pub fn flat_empty_spec(size_m: f32, cell_m: f32) -> ScenarioSpec {
     let text = format!(
         "[world]\nsize_x_m = {size_m}\nsize_y_m = {size_m}\ncell_size_m = {cell_m}\n\
@@ -18,5 +20,5 @@ pub fn flat_empty_spec(size_m: f32, cell_m: f32) -> ScenarioSpec {
          [world.objects]\nrock_density_per_ha = 0.0\nlog_density_per_ha = 0.0\npoles = 0\nfences = 0\nbuildings = 0\n\
          [world.actors]\npeople = 0\nvehicles = 0\n"
     );
-    scenario(&text).spec
+    toml::from_str(&text).unwrap_or_else(|e| panic!("{e}"))
 }
