@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use sim::scenario::spec::PipelinePreset;
 use sim::{BevGrid, Class};
 
-use crate::nn::seg2d::ConvBnRelu;
+use crate::nn::engine::layers::ConvBnRelu;
 use crate::nn::sparse::{ActiveSet, Rulebook, sparse_conv};
 use crate::voxel::{VoxelConfig, Voxels};
 

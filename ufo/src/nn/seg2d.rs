@@ -14,50 +14,13 @@
 //! input `[B, 3, H, W]` (RGB in [0, 1]) -> logits `[B, K, H, W]`, features `[B, 32, H/2, W/2]`.
 
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig2d};
 use burn::prelude::*;
-use burn::tensor::activation::{log_softmax, relu};
+use burn::tensor::activation::log_softmax;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use sim::{Class, UNKNOWN_LABEL};
 
-/// Conv, BatchNorm, ReLU.
-#[derive(Module, Debug)]
-pub struct ConvBnRelu {
-    conv: Conv2d,
-    bn: BatchNorm,
-}
-
-impl ConvBnRelu {
-    pub(crate) fn new(
-        c_in: usize,
-        c_out: usize,
-        kernel: usize,
-        stride: usize,
-        dilation: usize,
-        device: &Device,
-    ) -> Self {
-        let conv = Conv2dConfig::new([c_in, c_out], [kernel, kernel])
-            .with_stride([stride, stride])
-            .with_dilation([dilation, dilation])
-            .with_padding(PaddingConfig2d::Explicit(
-                dilation * (kernel / 2),
-                dilation * (kernel / 2),
-                dilation * (kernel / 2),
-                dilation * (kernel / 2),
-            ))
-            .init(device);
-        ConvBnRelu {
-            conv,
-            bn: BatchNormConfig::new(c_out).init(device),
-        }
-    }
-
-    pub(crate) fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = self.conv.forward(x);
-        relu(if USE_BATCH_NORM { self.bn.forward(y) } else { y })
-    }
-}
+pub use crate::nn::engine::layers::ConvBnRelu;
 
 /// The segmentation network.
 #[derive(Module, Debug)]
@@ -71,10 +34,6 @@ pub struct SegNet {
     dec2: ConvBnRelu,
     head: Conv2d,
 }
-
-/// BatchNorm between conv and ReLU (measured: with it, held-out mIoU 0.44 after 250 steps on
-/// the CI scenario; without, 0.27 after 400).
-const USE_BATCH_NORM: bool = true;
 
 /// Channels of the penultimate feature map.
 pub const FEATURE_CHANNELS: usize = 32;
