@@ -9,6 +9,7 @@
 //! - [`report`]: PNG maps and charts, tables, terminal summaries;
 //! - [`options`]: the run options and their defaults, shared by the CLI and sweep files.
 
+pub mod allocator;
 pub mod inspect;
 pub mod options;
 pub mod pipeline;

@@ -305,7 +305,11 @@ fn dispatch(command: Command) -> Result<()> {
     Ok(())
 }
 
+#[global_allocator]
+static ALLOCATOR: bench::allocator::MiMalloc = bench::allocator::MiMalloc;
+
 fn main() -> ExitCode {
+    bench::allocator::tune();
     let cli = Cli::parse();
     // No subcommand: the whole job on the embedded default scenario.
     let command = cli.command.unwrap_or(Command::Run {

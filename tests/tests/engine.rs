@@ -76,7 +76,10 @@ fn conv_bn_relu_equals_burn_in_training_and_at_inference() {
         let gb = (yb.clone() * r.clone()).sum().backward();
 
         assert_close(&format!("{what}: forward"), vec_of(yb), vec_of(ya), 1e-4);
-        let (dxb, dxa) = (vec_of(xb.grad(&gb).expect("gradient")), vec_of(xa.grad(&ga).expect("gradient")));
+        let (dxb, dxa) = (
+            vec_of(xb.grad(&gb).expect("gradient")),
+            vec_of(xa.grad(&ga).expect("gradient")),
+        );
         assert_close(&format!("{what}: d input"), dxb, dxa, 1e-4);
         let pair = |a: Option<Tensor<4>>, b: Option<Tensor<4>>| (vec_of(b.expect("engine")), vec_of(a.expect("burn")));
         let (e, b) = pair(reference.conv.weight.grad(&ga), engine.conv.weight.grad(&gb));
@@ -104,7 +107,12 @@ fn conv_bn_relu_equals_burn_in_training_and_at_inference() {
             1e-4,
         );
         // The running statistics moved alike.
-        let running = |bn: &BatchNorm| (vec_of(bn.running_mean.value_sync()), vec_of(bn.running_var.value_sync()));
+        let running = |bn: &BatchNorm| {
+            (
+                vec_of(bn.running_mean.value_sync()),
+                vec_of(bn.running_var.value_sync()),
+            )
+        };
         let ((em, ev), (rm, rv)) = (running(&engine.bn), running(&reference.bn));
         assert_close(&format!("{what}: running mean"), em, rm, 1e-5);
         assert_close(&format!("{what}: running var"), ev, rv, 1e-5);
@@ -208,4 +216,3 @@ fn resize_head_norm_and_scatter_equal_burn() {
     let got = unpad_tensor(scatter_rows(rows, Arc::new(cells), b, h, w));
     assert_close("scatter", vec_of(got), vec_of(dense), 0.0);
 }
-

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use sim::scenario::spec::PipelinePreset;
 use sim::{BevGrid, Class};
 
-use crate::nn::engine::layers::ConvBnRelu;
+use crate::nn::engine::layers::{ConvBnRelu, bn_relu_padded, bn_relu_rows, conv_head, resize_padded, scatter_rows};
 use crate::nn::sparse::{ActiveSet, Rulebook, sparse_conv};
 use crate::voxel::{VoxelConfig, Voxels};
 
@@ -163,7 +163,7 @@ pub struct Geometry {
     /// Batch index per voxel and level.
     pub batch_of: Vec<Vec<i64>>,
     /// Dense cell (b * H * W + x * W + y) of each pillar, and the voxel-to-pillar rulebook.
-    pub pillar_cells: Vec<i64>,
+    pub pillar_cells: Arc<Vec<u32>>,
     pub pillars: Arc<Rulebook>,
 }
 
@@ -184,10 +184,12 @@ impl Geometry {
             .map(|s| s.coords.iter().map(|c| c[0] as i64).collect())
             .collect();
         let (pillars, rules) = Rulebook::pillars(&sets[0], d);
-        let pillar_cells = pillars
-            .iter()
-            .map(|p| (p[0] as usize * h * w + p[1] as usize * w + p[2] as usize) as i64)
-            .collect();
+        let pillar_cells = Arc::new(
+            pillars
+                .iter()
+                .map(|p| (p[0] as usize * h * w + p[1] as usize * w + p[2] as usize) as u32)
+                .collect(),
+        );
         Geometry {
             batch: v.batch,
             sets,
@@ -203,14 +205,6 @@ impl Geometry {
 
 fn ints(v: &[i64], device: &Device) -> Tensor<1, Int> {
     Tensor::from_data(TensorData::new(v.to_vec(), [v.len()]), device)
-}
-
-/// BatchNorm over the rows of sparse features `[n, c]`.
-fn bn_rows(bn: &BatchNorm, x: Tensor<2>) -> Tensor<2> {
-    let [n, c] = x.dims();
-    bn.forward(x.swap_dims(0, 1).reshape([1, c, n]))
-        .reshape([c, n])
-        .swap_dims(0, 1)
 }
 
 /// A sparse conv (any rulebook), BatchNorm, ReLU.
@@ -231,7 +225,7 @@ impl SparseLayer {
     }
 
     fn forward(&self, x: Tensor<2>, rules: &Arc<Rulebook>) -> Tensor<2> {
-        relu(bn_rows(&self.bn, sparse_conv(x, self.weight.val(), rules)))
+        bn_relu_rows(&self.bn, sparse_conv(x, self.weight.val(), rules))
     }
 }
 
@@ -251,7 +245,7 @@ impl LinearBnRelu {
     }
 
     fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        relu(bn_rows(&self.bn, self.linear.forward(x)))
+        bn_relu_rows(&self.bn, self.linear.forward(x))
     }
 }
 
@@ -381,7 +375,29 @@ impl Unet2d {
         }
     }
 
+    /// The engine's forward: padded NCHW `[B, C0, H + 2, W + 2]` -> logits `[B, K, H, W]`.
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let mut skips = Vec::new();
+        let mut y = x;
+        for l in 0..4 {
+            if l > 0 {
+                y = self.down[l - 1].forward_padded(y); // [B, c_l, H / 2^l + 2, ..]
+            }
+            y = self.enc[2 * l + 1].forward_padded(self.enc[2 * l].forward_padded(y));
+            skips.push(y.clone());
+        }
+        for l in (0..3).rev() {
+            let [_, _, h, w] = skips[l].dims();
+            let up = resize_padded(y, [h - 2, w - 2]);
+            let cat = Tensor::cat(vec![up, skips[l].clone()], 1); // [B, c_{l+1} + c_l, ..]
+            y = self.dec[2 * l + 1].forward_padded(self.dec[2 * l].forward_padded(cat));
+        }
+        conv_head(&self.head, y)
+    }
+
+    /// The same network on burn's own ops, unpadded NCHW: the reference the engine is tested
+    /// against (and what checkpoints were trained with before the engine).
+    fn forward_reference(&self, x: Tensor<4>) -> Tensor<4> {
         let mut skips = Vec::new();
         let mut y = x;
         for l in 0..4 {
@@ -459,10 +475,20 @@ impl FusionNet {
         self.forward_timed(v, g).0
     }
 
+    /// Logits with the dense part (BEV map, 2D U-Net) on burn's own ops: the reference the
+    /// engine is tested against.
+    pub fn forward_reference(&self, v: &Voxels, g: &Geometry) -> Tensor<4> {
+        self.forward_with(v, g, true).0
+    }
+
     /// Logits and the wall time of each stage in milliseconds: voxel encoders (PointNet and
     /// image features), 3D streams with fusion, BEV compression, 2D U-Net. The flex backend
     /// runs eagerly, so the times are those of the stages themselves.
     pub fn forward_timed(&self, v: &Voxels, g: &Geometry) -> (Tensor<4>, [f64; 4]) {
+        self.forward_with(v, g, false)
+    }
+
+    fn forward_with(&self, v: &Voxels, g: &Geometry, reference: bool) -> (Tensor<4>, [f64; 4]) {
         let mut times = [0.0f64; 4];
         let mut t = std::time::Instant::now();
         let mut lap = |k: usize| {
@@ -526,18 +552,27 @@ impl FusionNet {
         lap(1);
         // BEV compression: (H, W, D, C) -> (H, W, C x D) and the first 2D layer, computed on
         // the occupied pillars only, then scattered into the dense map (empty cells zero).
-        let pillars = sparse_conv(features, self.bev_weight.val(), &g.pillars);
-        let u0 = self.config.unet2d[0];
-        let dense = Tensor::<2>::zeros([g.batch * h * w, u0], &device).select_assign(
-            0,
-            ints(&g.pillar_cells, &device),
-            pillars,
-            IndexingUpdateOp::Add,
-        );
-        let bev = relu(
-            self.bev_bn
-                .forward(dense.reshape([g.batch, h, w, u0]).permute([0, 3, 1, 2])),
-        );
+        let pillars = sparse_conv(features, self.bev_weight.val(), &g.pillars); // [P, u0]
+        if reference {
+            let u0 = self.config.unet2d[0];
+            let cells: Vec<i64> = g.pillar_cells.iter().map(|&c| c as i64).collect();
+            let dense = Tensor::<2>::zeros([g.batch * h * w, u0], &device).select_assign(
+                0,
+                ints(&cells, &device),
+                pillars,
+                IndexingUpdateOp::Add,
+            );
+            let bev = relu(
+                self.bev_bn
+                    .forward(dense.reshape([g.batch, h, w, u0]).permute([0, 3, 1, 2])),
+            );
+            lap(2);
+            let logits = self.unet.forward_reference(bev);
+            lap(3);
+            return (logits, times);
+        }
+        let dense = scatter_rows(pillars, g.pillar_cells.clone(), g.batch, h, w); // [B, u0, H + 2, W + 2]
+        let bev = bn_relu_padded(&self.bev_bn, dense);
         lap(2);
         let logits = self.unet.forward(bev);
         lap(3);

@@ -5,3 +5,4 @@ pub mod engine;
 pub mod fusion;
 pub mod seg2d;
 pub mod sparse;
+pub mod sparse_kernel;

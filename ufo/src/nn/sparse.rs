@@ -419,6 +419,20 @@ impl SparseOps for Flex {
         rules: Arc<Rulebook>,
     ) -> FloatTensor<Self> {
         let (c_in, c_out) = check(&rules, &dims(&input), &dims(&weights));
+        let _t = crate::nn::engine::profile::Timer::new(|| format!("sparse fwd {c_in}->{c_out} k{}", rules.offsets()));
+        if crate::nn::sparse_kernel::available() {
+            let mut out = vec![0.0f32; rules.n_out * c_out];
+            crate::nn::sparse_kernel::gather_gemm_scatter(
+                &values(&input),
+                &values(&weights),
+                c_in,
+                c_out,
+                &rules,
+                false,
+                &mut out,
+            );
+            return tensor(out, vec![rules.n_out, c_out]);
+        }
         let out = forward_raw(&values(&input), &values(&weights), c_in, c_out, &rules);
         tensor(out, vec![rules.n_out, c_out])
     }
@@ -441,16 +455,36 @@ impl<C: CheckpointStrategy> SparseOps for Autodiff<Flex, C> {
                 let [node_x, node_w] = ops.parents;
                 let grad = grads.consume::<Flex>(&ops.node);
                 let (xs, ws) = (dims(&x), dims(&w));
-                let (gx, gw) = backward_raw(
-                    &values(&x),
-                    &values(&w),
-                    &values(&grad),
-                    ws[1],
-                    ws[2],
-                    &rules,
-                    node_x.is_some(),
-                    node_w.is_some(),
-                );
+                let _t =
+                    crate::nn::engine::profile::Timer::new(|| format!("sparse bwd {}->{} k{}", ws[1], ws[2], ws[0]));
+                let (gx, gw) = if crate::nn::sparse_kernel::available() {
+                    let (xv, wv, gv) = (values(&x), values(&w), values(&grad));
+                    let (c_in, c_out) = (ws[1], ws[2]);
+                    let gx = if node_x.is_some() {
+                        let mut gx = vec![0.0f32; rules.n_in * c_in];
+                        crate::nn::sparse_kernel::gather_gemm_scatter(&gv, &wv, c_out, c_in, &rules, true, &mut gx);
+                        gx
+                    } else {
+                        Vec::new()
+                    };
+                    let gw = if node_w.is_some() {
+                        crate::nn::sparse_kernel::weight_grad(&xv, &gv, c_in, c_out, &rules)
+                    } else {
+                        Vec::new()
+                    };
+                    (gx, gw)
+                } else {
+                    backward_raw(
+                        &values(&x),
+                        &values(&w),
+                        &values(&grad),
+                        ws[1],
+                        ws[2],
+                        &rules,
+                        node_x.is_some(),
+                        node_w.is_some(),
+                    )
+                };
                 if let Some(node) = node_x {
                     grads.register::<Flex>(node.id, tensor(gx, xs));
                 }

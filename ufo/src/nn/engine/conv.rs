@@ -367,6 +367,7 @@ fn portable_weight_grad_band(
 }
 
 #[cfg(target_arch = "x86_64")]
+#[allow(clippy::needless_range_loop)] // index loops over register arrays unroll to straight-line FMAs
 mod avx512 {
     use std::arch::x86_64::*;
 
@@ -382,41 +383,44 @@ mod avx512 {
         }
     }
 
-    /// One register tile: `nv` vectors (`nv <= NV`) of CB channels from `x0`.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)] // the tile's operands, hot path
-    unsafe fn tile<const N: usize>(
+    /// One register tile: `N` vectors of CB channels from the taps' sources; with `MASKED`
+    /// the last vector of each tap loads only the lanes inside its source row.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile<const N: usize, const MASKED: bool, const T: usize>(
         srcs: &[*const f32; MAX_TAPS],
         masks: &[__mmask16; MAX_TAPS],
-        ntaps: usize,
         cstride: usize,
         c_in: usize,
         w: *const f32,
-        acc: &mut [[__m512; N]; CB],
-    ) {
+    ) -> [[__m512; N]; CB] {
+        let srcs: [*const f32; T] = std::array::from_fn(|t| srcs[t]);
+        let mut acc = [[_mm512_setzero_ps(); N]; CB];
         unsafe {
+            let mut wt = w;
             for ci in 0..c_in {
-                let wc = w.add(ci * ntaps * CB);
-                for t in 0..ntaps {
-                    let p = srcs[t].add(ci * cstride);
+                let off = ci * cstride;
+                for t in 0..T {
+                    let p = srcs[t].add(off);
                     let mut xv = [_mm512_setzero_ps(); N];
-                    for (v, x) in xv.iter_mut().enumerate() {
-                        *x = if v + 1 == N {
+                    for v in 0..N {
+                        xv[v] = if MASKED && v + 1 == N {
                             _mm512_maskz_loadu_ps(masks[t], p.add(LANES * v))
                         } else {
                             _mm512_loadu_ps(p.add(LANES * v))
                         };
                     }
-                    let wt = wc.add(t * CB);
-                    for (j, row) in acc.iter_mut().enumerate() {
+                    for j in 0..CB {
                         let wj = _mm512_set1_ps(*wt.add(j));
-                        for (a, x) in row.iter_mut().zip(&xv) {
-                            *a = _mm512_fmadd_ps(*x, wj, *a);
+                        for v in 0..N {
+                            acc[j][v] = _mm512_fmadd_ps(xv[v], wj, acc[j][v]);
                         }
                     }
+                    wt = wt.add(CB);
                 }
             }
         }
+        acc
     }
 
     #[target_feature(enable = "avx512f")]
@@ -525,7 +529,8 @@ mod avx512 {
         }
     }
 
-    #[inline(always)]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
     #[allow(clippy::too_many_arguments)] // the tile's operands and where it goes, hot path
     unsafe fn finish_tile<const N: usize>(
         srcs: &[*const f32; MAX_TAPS],
@@ -545,8 +550,19 @@ mod avx512 {
         m: &mut [Moments],
     ) {
         unsafe {
-            let mut acc = [[_mm512_setzero_ps(); N]; CB];
-            tile::<N>(srcs, masks, ntaps, cstride, c_in, w, &mut acc);
+            // Only a row's last tile can read past the end of a source row.
+            let full = masks[..ntaps].iter().all(|&m| m == 0xffff);
+            let acc = match (full, ntaps) {
+                (true, 9) => tile::<N, false, 9>(srcs, masks, cstride, c_in, w),
+                (false, 9) => tile::<N, true, 9>(srcs, masks, cstride, c_in, w),
+                (true, 4) => tile::<N, false, 4>(srcs, masks, cstride, c_in, w),
+                (false, 4) => tile::<N, true, 4>(srcs, masks, cstride, c_in, w),
+                (true, 2) => tile::<N, false, 2>(srcs, masks, cstride, c_in, w),
+                (false, 2) => tile::<N, true, 2>(srcs, masks, cstride, c_in, w),
+                (true, 1) => tile::<N, false, 1>(srcs, masks, cstride, c_in, w),
+                (false, 1) => tile::<N, true, 1>(srcs, masks, cstride, c_in, w),
+                (_, n) => unreachable!("{n} taps: passes have 1, 2, 4 or 9"),
+            };
             let store_mask = mask(last);
             for (j, row) in acc.iter().enumerate() {
                 let co = blk * CB + j;

@@ -13,4 +13,5 @@ pub mod layers;
 pub mod norm;
 pub mod ops;
 pub mod plane;
+pub mod profile;
 pub mod resize;

@@ -67,6 +67,60 @@ pub fn folded(
     (scale, shift)
 }
 
+/// Lanes of the partial sums of a row: independent accumulators, so that the loops vectorise
+/// (one f32 accumulator would be a chain of dependent adds).
+const LANES: usize = 16;
+
+/// `(sum f(v), sum g(v))` over a row, 16 partial sums each, added in a fixed order.
+#[inline]
+fn row_sums2(n: usize, mut f: impl FnMut(usize) -> (f32, f32)) -> (f64, f64) {
+    let (mut a, mut b) = ([0.0f32; LANES], [0.0f32; LANES]);
+    let full = n / LANES * LANES;
+    for base in (0..full).step_by(LANES) {
+        for l in 0..LANES {
+            let (x, y) = f(base + l);
+            a[l] += x;
+            b[l] += y;
+        }
+    }
+    let (mut sa, mut sb) = (0.0f64, 0.0f64);
+    for l in 0..LANES {
+        sa += a[l] as f64;
+        sb += b[l] as f64;
+    }
+    for i in full..n {
+        let (x, y) = f(i);
+        sa += x as f64;
+        sb += y as f64;
+    }
+    (sa, sb)
+}
+
+/// Per-channel sums over planes: `f(row slice start, width) -> (x, y)` for every interior row,
+/// items per (image, channel) plane, merged per channel in image order.
+fn plane_sums(g: Plane, f: impl Fn(usize, usize) -> (f64, f64) + Sync) -> Vec<(f64, f64)> {
+    let per: Vec<(f64, f64)> = (0..g.batch * g.channels)
+        .into_par_iter()
+        .map(|bc| {
+            let (b, c) = (bc / g.channels, bc % g.channels);
+            let mut s = (0.0f64, 0.0f64);
+            for y in 0..g.height {
+                let (x0, x1) = f(g.at(b, c, y, 0), c);
+                s.0 += x0;
+                s.1 += x1;
+            }
+            s
+        })
+        .collect();
+    let mut total = vec![(0.0f64, 0.0f64); g.channels];
+    for (bc, s) in per.into_iter().enumerate() {
+        let c = bc % g.channels;
+        total[c].0 += s.0;
+        total[c].1 += s.1;
+    }
+    total
+}
+
 /// A raw pointer that may cross threads: each item writes its own channel.
 #[derive(Clone, Copy)]
 struct Out(*mut f32);
@@ -108,28 +162,6 @@ impl Layout {
             Layout::Rows { n, .. } => n,
         }
     }
-
-    /// Calls `f(index)` for every value of channel `c`, in a fixed order.
-    #[inline]
-    fn for_each(&self, c: usize, mut f: impl FnMut(usize)) {
-        match *self {
-            Layout::Planes(g) => {
-                for b in 0..g.batch {
-                    for y in 0..g.height {
-                        let start = g.at(b, c, y, 0);
-                        for i in start..start + g.width {
-                            f(i);
-                        }
-                    }
-                }
-            }
-            Layout::Rows { n, c: channels } => {
-                for r in 0..n {
-                    f(r * channels + c);
-                }
-            }
-        }
-    }
 }
 
 /// Moments of every channel.
@@ -137,18 +169,32 @@ pub fn moments(x: &[f32], layout: Layout) -> Vec<Moments> {
     assert_eq!(x.len(), layout.len());
     match layout {
         Layout::Rows { n, c } => {
-            // Rows are read in blocks (one pass over memory); blocks merge in order.
-            let block = 1024;
+            // Rows are read in blocks; per block, f32 sums across the row (they vectorise along
+            // the channels), blocks merged in order with Chan's formula.
+            let block = 256;
             let parts: Vec<Vec<Moments>> = (0..n.div_ceil(block))
                 .into_par_iter()
                 .map(|k| {
                     let rows = &x[k * block * c..((k + 1) * block).min(n) * c];
                     let m = rows.len() / c.max(1);
+                    let mut sum = vec![0.0f32; c];
+                    for row in rows.chunks_exact(c) {
+                        for (s, v) in sum.iter_mut().zip(row) {
+                            *s += v;
+                        }
+                    }
+                    let mean: Vec<f32> = sum.iter().map(|s| s / m as f32).collect();
+                    let mut m2 = vec![0.0f32; c];
+                    for row in rows.chunks_exact(c) {
+                        for ((q, v), mu) in m2.iter_mut().zip(row).zip(&mean) {
+                            *q += (v - mu) * (v - mu);
+                        }
+                    }
                     (0..c)
-                        .map(|ch| {
-                            let mean = (0..m).map(|r| rows[r * c + ch] as f64).sum::<f64>() / m as f64;
-                            let m2 = (0..m).map(|r| (rows[r * c + ch] as f64 - mean).powi(2)).sum();
-                            Moments { n: m as f64, mean, m2 }
+                        .map(|ch| Moments {
+                            n: m as f64,
+                            mean: mean[ch] as f64,
+                            m2: m2[ch] as f64,
                         })
                         .collect()
                 })
@@ -161,20 +207,28 @@ pub fn moments(x: &[f32], layout: Layout) -> Vec<Moments> {
             }
             total
         }
-        Layout::Planes(_) => (0..layout.channels())
-            .into_par_iter()
-            .map(|c| {
-                let (mut s, mut n) = (0.0f64, 0usize);
-                layout.for_each(c, |i| {
-                    s += x[i] as f64;
-                    n += 1;
-                });
-                let mean = s / n.max(1) as f64;
-                let mut m2 = 0.0f64;
-                layout.for_each(c, |i| m2 += (x[i] as f64 - mean).powi(2));
-                Moments { n: n as f64, mean, m2 }
-            })
-            .collect(),
+        Layout::Planes(g) => {
+            let w = g.width;
+            let n = g.pixels_per_channel() as f64;
+            let sums = plane_sums(g, |start, _| row_sums2(w, |i| (x[start + i], 0.0)));
+            let means: Vec<f64> = sums.iter().map(|s| s.0 / n).collect();
+            let m2 = plane_sums(g, |start, c| {
+                let m = means[c] as f32;
+                row_sums2(w, |i| ((x[start + i] - m) * (x[start + i] - m), 0.0))
+            });
+            (0..g.channels)
+                .map(|c| {
+                    // The f32 deviations are taken from the f32 mean; correct the f64 sum for the
+                    // difference between the two means.
+                    let d = means[c] - means[c] as f32 as f64;
+                    Moments {
+                        n,
+                        mean: means[c],
+                        m2: (m2[c].0 - n * d * d).max(0.0),
+                    }
+                })
+                .collect()
+        }
     }
 }
 
@@ -200,11 +254,14 @@ pub fn affine(z: &[f32], layout: Layout, scale: &[f32], shift: &[f32], relu: boo
             (0..g.batch * g.channels).into_par_iter().for_each(|bc| {
                 let (b, c) = (bc / g.channels, bc % g.channels);
                 let p = out;
+                let (sc, sh) = (scale[c], shift[c]);
                 for y in 0..g.height {
                     let start = g.at(b, c, y, 0);
-                    for i in start..start + g.width {
-                        // SAFETY: plane (b, c) is written by this item only.
-                        unsafe { *p.0.add(i) = f(z[i], c) };
+                    // SAFETY: plane (b, c) is written by this item only.
+                    let dst = unsafe { std::slice::from_raw_parts_mut(p.0.add(start), g.width) };
+                    for (o, &v) in dst.iter_mut().zip(&z[start..start + g.width]) {
+                        let y = v * sc + sh;
+                        *o = if relu { y.max(0.0) } else { y };
                     }
                 }
             });
@@ -238,30 +295,31 @@ pub fn backward(
     let channels = layout.channels();
     let n = layout.count() as f64;
     let (scale, shift) = stats.affine(gamma, beta);
-    let dy = |i: usize, c: usize| -> f32 {
-        if relu && z[i] * scale[c] + shift[c] <= 0.0 {
-            0.0
-        } else {
-            da[i]
-        }
-    };
     // Pass 1: d beta and d gamma per channel.
     let sums: Vec<(f64, f64)> = match layout {
         Layout::Rows { n: rows, c } => {
-            let block = 1024;
+            let block = 256;
             let parts: Vec<Vec<(f64, f64)>> = (0..rows.div_ceil(block))
                 .into_par_iter()
                 .map(|k| {
-                    let mut s = vec![(0.0f64, 0.0f64); c];
-                    for r in k * block..((k + 1) * block).min(rows) {
-                        for (ch, acc) in s.iter_mut().enumerate() {
-                            let i = r * c + ch;
-                            let g = dy(i, ch) as f64;
-                            acc.0 += g;
-                            acc.1 += g * ((z[i] - stats.mean[ch]) * stats.inv_std[ch]) as f64;
+                    let (r0, r1) = (k * block, ((k + 1) * block).min(rows));
+                    let (mut sb, mut sg) = (vec![0.0f32; c], vec![0.0f32; c]);
+                    for (zr, dr) in z[r0 * c..r1 * c]
+                        .chunks_exact(c)
+                        .zip(da[r0 * c..r1 * c].chunks_exact(c))
+                    {
+                        let per = zr
+                            .iter()
+                            .zip(dr)
+                            .zip(scale.iter().zip(&shift))
+                            .zip(stats.mean.iter().zip(&stats.inv_std));
+                        for ((((&v, &a), (&sc, &sh)), (&m, &is)), (b, g)) in per.zip(sb.iter_mut().zip(sg.iter_mut())) {
+                            let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
+                            *b += d;
+                            *g += d * ((v - m) * is);
                         }
                     }
-                    s
+                    sb.iter().zip(&sg).map(|(&a, &b)| (a as f64, b as f64)).collect()
                 })
                 .collect();
             let mut total = vec![(0.0f64, 0.0f64); c];
@@ -273,18 +331,14 @@ pub fn backward(
             }
             total
         }
-        Layout::Planes(_) => (0..channels)
-            .into_par_iter()
-            .map(|c| {
-                let (mut sb, mut sg) = (0.0f64, 0.0f64);
-                layout.for_each(c, |i| {
-                    let g = dy(i, c) as f64;
-                    sb += g;
-                    sg += g * ((z[i] - stats.mean[c]) * stats.inv_std[c]) as f64;
-                });
-                (sb, sg)
+        Layout::Planes(g) => plane_sums(g, |start, c| {
+            let (m, s, sc, sh) = (stats.mean[c], stats.inv_std[c], scale[c], shift[c]);
+            row_sums2(g.width, |i| {
+                let v = z[start + i];
+                let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { da[start + i] };
+                (d, d * ((v - m) * s))
             })
-            .collect(),
+        }),
     };
     // Pass 2: dz.
     let k: Vec<(f32, f32, f32)> = (0..channels)
@@ -297,15 +351,21 @@ pub fn backward(
         })
         .collect();
     let mut dz = vec![0.0f32; layout.len()];
-    let grad = |i: usize, c: usize| {
-        let x_hat = (z[i] - stats.mean[c]) * stats.inv_std[c];
-        k[c].0 * (dy(i, c) - k[c].1 - x_hat * k[c].2)
-    };
     match layout {
         Layout::Rows { c, .. } => dz.par_chunks_mut(c * 256).enumerate().for_each(|(blk, out)| {
-            for (j, o) in out.iter_mut().enumerate() {
-                let i = blk * c * 256 + j;
-                *o = grad(i, i % c);
+            let base = blk * c * 256;
+            for (r, orow) in out.chunks_exact_mut(c).enumerate() {
+                let i0 = base + r * c;
+                let (zr, dr) = (&z[i0..i0 + c], &da[i0..i0 + c]);
+                let per = zr
+                    .iter()
+                    .zip(dr)
+                    .zip(scale.iter().zip(&shift))
+                    .zip(stats.mean.iter().zip(&stats.inv_std));
+                for ((((&v, &a), (&sc, &sh)), (&m, &is)), (o, kc)) in per.zip(orow.iter_mut().zip(&k)) {
+                    let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
+                    *o = kc.0 * (d - kc.1 - (v - m) * is * kc.2);
+                }
             }
         }),
         Layout::Planes(g) => {
@@ -313,11 +373,19 @@ pub fn backward(
             (0..g.batch * g.channels).into_par_iter().for_each(|bc| {
                 let (b, c) = (bc / g.channels, bc % g.channels);
                 let p = out;
+                let (m, s, sc, sh) = (stats.mean[c], stats.inv_std[c], scale[c], shift[c]);
+                let (kc, kb, kg) = k[c];
                 for y in 0..g.height {
                     let start = g.at(b, c, y, 0);
-                    for i in start..start + g.width {
-                        // SAFETY: plane (b, c) is written by this item only.
-                        unsafe { *p.0.add(i) = grad(i, c) };
+                    // SAFETY: plane (b, c) is written by this item only.
+                    let dst = unsafe { std::slice::from_raw_parts_mut(p.0.add(start), g.width) };
+                    for ((o, &v), &a) in dst
+                        .iter_mut()
+                        .zip(&z[start..start + g.width])
+                        .zip(&da[start..start + g.width])
+                    {
+                        let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
+                        *o = kc * (d - kb - (v - m) * s * kg);
                     }
                 }
             });
@@ -334,14 +402,34 @@ pub fn backward(
 
 /// `sum` of every channel's values (f64 accumulation, fixed order).
 pub fn channel_sums(x: &[f32], layout: Layout) -> Vec<f32> {
-    (0..layout.channels())
-        .into_par_iter()
-        .map(|c| {
-            let mut s = 0.0f64;
-            layout.for_each(c, |i| s += x[i] as f64);
-            s as f32
-        })
-        .collect()
+    match layout {
+        Layout::Planes(g) => plane_sums(g, |start, _| row_sums2(g.width, |i| (x[start + i], 0.0)))
+            .into_iter()
+            .map(|s| s.0 as f32)
+            .collect(),
+        Layout::Rows { n, c } => {
+            let block = 256;
+            let parts: Vec<Vec<f32>> = (0..n.div_ceil(block))
+                .into_par_iter()
+                .map(|k| {
+                    let mut s = vec![0.0f32; c];
+                    for row in x[k * block * c..((k + 1) * block).min(n) * c].chunks_exact(c) {
+                        for (a, v) in s.iter_mut().zip(row) {
+                            *a += v;
+                        }
+                    }
+                    s
+                })
+                .collect();
+            let mut total = vec![0.0f64; c];
+            for p in parts {
+                for (t, v) in total.iter_mut().zip(p) {
+                    *t += v as f64;
+                }
+            }
+            total.into_iter().map(|v| v as f32).collect()
+        }
+    }
 }
 
 #[cfg(test)]

@@ -28,7 +28,7 @@ use super::conv::{
 };
 use super::norm::{self, BatchStats, Layout};
 use super::plane::{Plane, deinterleave, repad};
-use super::{conv::Packed, resize};
+use super::{conv::Packed, profile, resize};
 
 /// The border of the engine's dense activations.
 pub const PAD: usize = 1;
@@ -93,29 +93,55 @@ pub struct NormSpec {
     pub batch: Mutex<Option<(Vec<f32>, Vec<f32>)>>,
 }
 
-/// The source a convolution reads, prepared for its taps: the input as it is, with a larger
-/// border (dilation), or deinterleaved (stride 2).
+/// The source a convolution reads, prepared for its taps: the input tensor itself, or a copy
+/// with a larger border (dilation) or deinterleaved (stride 2).
 #[derive(Debug)]
 struct Source {
-    data: Vec<f32>,
+    data: SourceData,
     plane: Plane,
     taps: Vec<Tap>,
     order: Vec<(usize, usize)>,
 }
 
-fn source(x: &[f32], xg: Plane, spec: ConvSpec) -> Source {
+#[derive(Debug)]
+enum SourceData {
+    /// A contiguous tensor read in place (a clone shares its storage).
+    Tensor(FlexTensor),
+    Owned(Vec<f32>),
+}
+
+impl Source {
+    fn data(&self) -> &[f32] {
+        match &self.data {
+            SourceData::Tensor(t) => t.as_slice::<f32>().expect("contiguous f32 source"),
+            SourceData::Owned(v) => v,
+        }
+    }
+}
+
+fn source(x: &FlexTensor, xg: Plane, spec: ConvSpec) -> Source {
     spec.check();
+    let vals = values(x);
     if spec.stride == 2 {
         let (taps, order) = taps_stride2(xg);
         return Source {
-            data: deinterleave(x, xg),
+            data: SourceData::Owned(deinterleave(&vals, xg)),
             plane: xg,
             taps,
             order,
         };
     }
     let p = spec.dilation * (spec.kernel / 2);
-    let (data, plane) = if xg.pad >= p { (x.to_vec(), xg) } else { repad(x, xg, p) };
+    let (data, plane) = if xg.pad >= p {
+        let data = match vals {
+            std::borrow::Cow::Borrowed(_) => SourceData::Tensor(x.clone()),
+            std::borrow::Cow::Owned(v) => SourceData::Owned(v),
+        };
+        (data, xg)
+    } else {
+        let (v, g) = repad(&vals, xg, p);
+        (SourceData::Owned(v), g)
+    };
     let (taps, order) = taps_stride1(spec.kernel, spec.dilation, plane.pad);
     Source {
         data,
@@ -139,7 +165,7 @@ fn convolve(
     let packed = Packed::forward(w, c_out, src.plane.channels, [k, k], &src.order);
     let mut out = vec![0.0f32; og.len()];
     let pass = Pass {
-        src: &src.data,
+        src: src.data(),
         src_plane: src.plane,
         row_step: stride,
         taps: &src.taps,
@@ -151,28 +177,22 @@ fn convolve(
 
 /// The gradients of a convolution given the gradient `dz` of its output (border >= 1):
 /// `(d input in geometry xg, d weights in burn's layout)`.
-fn conv_backward(
-    src: &Source,
-    xg: Plane,
-    w: &[f32],
-    c_out: usize,
-    spec: ConvSpec,
-    dz: &[f32],
-    zg: Plane,
-    want_x: bool,
-    want_w: bool,
-) -> (Vec<f32>, Vec<f32>) {
+fn conv_backward(c: &ConvCore, dz: &[f32], zg: Plane, want_x: bool, want_w: bool) -> (Vec<f32>, Vec<f32>) {
+    let (src, xg, w, c_out, spec) = (&c.src, c.xg, &c.weight[..], c.c_out, c.conv);
     let (k, c_in) = (spec.kernel, xg.channels);
     let dw = if want_w {
         let packed = Packed::forward(w, c_out, c_in, [k, k], &src.order);
         let pass = Pass {
-            src: &src.data,
+            src: src.data(),
             src_plane: src.plane,
             row_step: spec.stride,
             taps: &src.taps,
             weights: &packed,
         };
-        let g = pass.weight_grad(dz, zg);
+        let g = profile::time(
+            || format!("conv bwd weights {xg:?} -> {c_out} s{}", spec.stride),
+            || pass.weight_grad(dz, zg),
+        );
         // [tap][co][ci] -> [co][ci][ky][kx]
         let mut out = vec![0.0f32; c_out * c_in * k * k];
         for (t, &(ky, kx)) in src.order.iter().enumerate() {
@@ -187,6 +207,7 @@ fn conv_backward(
         Vec::new()
     };
     let dx = if want_x {
+        let _t = profile::Timer::new(|| format!("conv bwd input {xg:?} <- {c_out} s{}", spec.stride));
         let mut dx = vec![0.0f32; xg.len()];
         if spec.stride == 2 {
             input_grad_stride2(dz, zg, w, c_in, &mut dx, xg);
@@ -285,21 +306,24 @@ impl EngineOps for Flex {
         let (rm, rv) = norm.running.as_ref().expect("inference needs the running statistics");
         let (bias, gamma, beta) = (values(&bias), values(&gamma), values(&beta));
         let (scale, shift) = norm::folded(&gamma, &beta, rm, rv, Some(&bias), norm.epsilon);
-        let src = source(&values(&x), xg, conv);
+        let src = source(&x, xg, conv);
         let og = conv.output(xg, c_out, PAD);
         let epi = Epilogue {
             scale: Some(&scale),
             shift: Some(&shift),
             relu: norm.relu,
         };
-        let (out, _) = convolve(&src, &values(&weight), c_out, conv.stride, og, &epi, false);
+        let (out, _) = profile::time(
+            || format!("conv_norm infer {xg:?} -> {c_out}"),
+            || convolve(&src, &values(&weight), c_out, conv.stride, og, &epi, false),
+        );
         tensor(out, og.shape().to_vec())
     }
 
     fn conv_head(x: FlexTensor, weight: FlexTensor, bias: FlexTensor, conv: ConvSpec) -> FlexTensor {
         let xg = Plane::of_shape(&dims(&x), PAD);
         let c_out = dims(&weight)[0];
-        let src = source(&values(&x), xg, conv);
+        let src = source(&x, xg, conv);
         let og = conv.output(xg, c_out, 0);
         let bias = values(&bias);
         let epi = Epilogue {
@@ -350,11 +374,7 @@ impl EngineOps for Flex {
 /// What the backward of [`EngineOps::conv_norm`] keeps.
 #[derive(Debug)]
 struct ConvNormState {
-    src: Source,
-    xg: Plane,
-    weight: Vec<f32>,
-    c_out: usize,
-    conv: ConvSpec,
+    core: ConvCore,
     z: Vec<f32>,
     zg: Plane,
     stats: BatchStats,
@@ -366,12 +386,18 @@ struct ConvNormState {
 /// What the backward of [`EngineOps::conv_head`] keeps.
 #[derive(Debug)]
 struct HeadState {
+    core: ConvCore,
+    zg: Plane,
+}
+
+/// What a convolution's backward needs: its source, input geometry and weights.
+#[derive(Debug)]
+struct ConvCore {
     src: Source,
     xg: Plane,
     weight: Vec<f32>,
     c_out: usize,
     conv: ConvSpec,
-    zg: Plane,
 }
 
 /// What the backward of [`EngineOps::norm_relu`] keeps.
@@ -412,32 +438,27 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
                 let s = ops.state;
                 let [nx, nw, nb, ng, nbeta] = ops.parents.map(|p| p.map(|n| n.id));
                 let da = grads.consume::<Flex>(&ops.node);
-                let g = norm::backward(
-                    &s.z,
-                    &values(&da),
-                    Layout::Planes(s.zg),
-                    &s.stats,
-                    &s.gamma,
-                    &s.beta,
-                    s.relu,
+                let g = profile::time(
+                    || format!("conv_norm bwd norm {:?}", s.zg),
+                    || {
+                        norm::backward(
+                            &s.z,
+                            &values(&da),
+                            Layout::Planes(s.zg),
+                            &s.stats,
+                            &s.gamma,
+                            &s.beta,
+                            s.relu,
+                        )
+                    },
                 );
-                let (dx, dw) = conv_backward(
-                    &s.src,
-                    s.xg,
-                    &s.weight,
-                    s.c_out,
-                    s.conv,
-                    &g.dz,
-                    s.zg,
-                    nx.is_some(),
-                    nw.is_some(),
-                );
-                let k = s.conv.kernel;
-                register(grads, nx, dx, s.xg.shape().to_vec());
-                register(grads, nw, dw, vec![s.c_out, s.xg.channels, k, k]);
-                register(grads, nb, g.dbias, vec![s.c_out]);
-                register(grads, ng, g.dgamma, vec![s.c_out]);
-                register(grads, nbeta, g.dbeta, vec![s.c_out]);
+                let (dx, dw) = conv_backward(&s.core, &g.dz, s.zg, nx.is_some(), nw.is_some());
+                let k = s.core.conv.kernel;
+                register(grads, nx, dx, s.core.xg.shape().to_vec());
+                register(grads, nw, dw, vec![s.core.c_out, s.core.xg.channels, k, k]);
+                register(grads, nb, g.dbias, vec![s.core.c_out]);
+                register(grads, ng, g.dgamma, vec![s.core.c_out]);
+                register(grads, nbeta, g.dbeta, vec![s.core.c_out]);
             }
         }
 
@@ -451,29 +472,37 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
         );
         let xg = Plane::of_shape(&dims(&x), PAD);
         let c_out = dims(&w)[0];
-        let src = source(&values(&x), xg, conv);
+        let src = profile::time(|| format!("conv_norm fwd source {xg:?}"), || source(&x, xg, conv));
         let zg = conv.output(xg, c_out, PAD);
         let (weight, bias) = (values(&w).into_owned(), values(&b).into_owned());
         let epi = Epilogue {
             shift: Some(&bias),
             ..Default::default()
         };
-        let (z, m) = convolve(&src, &weight, c_out, conv.stride, zg, &epi, true);
+        let (z, m) = profile::time(
+            || format!("conv_norm fwd conv {xg:?} -> {c_out} s{}", conv.stride),
+            || convolve(&src, &weight, c_out, conv.stride, zg, &epi, true),
+        );
         let stats = BatchStats::from_moments(&m.expect("moments"), norm_spec.epsilon);
         *norm_spec.batch.lock().expect("batch statistics") = Some((stats.mean.clone(), stats.var.clone()));
         let (gamma, beta) = (values(&ga).into_owned(), values(&be).into_owned());
         let (scale, shift) = stats.affine(&gamma, &beta);
         let mut a = vec![0.0f32; zg.len()];
-        norm::affine(&z, Layout::Planes(zg), &scale, &shift, norm_spec.relu, &mut a);
+        profile::time(
+            || format!("conv_norm fwd affine {zg:?}"),
+            || norm::affine(&z, Layout::Planes(zg), &scale, &shift, norm_spec.relu, &mut a),
+        );
         let out = tensor(a, zg.shape().to_vec());
         match ConvNorm.prepare::<C>(guards).compute_bound().stateful() {
             OpsKind::Tracked(prep) => {
                 let state = ConvNormState {
-                    src,
-                    xg,
-                    weight,
-                    c_out,
-                    conv,
+                    core: ConvCore {
+                        src,
+                        xg,
+                        weight,
+                        c_out,
+                        conv,
+                    },
                     z,
                     zg,
                     stats,
@@ -505,21 +534,11 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
                 let dz = grads.consume::<Flex>(&ops.node);
                 let dz = values(&dz);
                 let db = norm::channel_sums(&dz, Layout::Planes(s.zg));
-                let (dx, dw) = conv_backward(
-                    &s.src,
-                    s.xg,
-                    &s.weight,
-                    s.c_out,
-                    s.conv,
-                    &dz,
-                    s.zg,
-                    nx.is_some(),
-                    nw.is_some(),
-                );
-                let k = s.conv.kernel;
-                register(grads, nx, dx, s.xg.shape().to_vec());
-                register(grads, nw, dw, vec![s.c_out, s.xg.channels, k, k]);
-                register(grads, nb, db, vec![s.c_out]);
+                let (dx, dw) = conv_backward(&s.core, &dz, s.zg, nx.is_some(), nw.is_some());
+                let k = s.core.conv.kernel;
+                register(grads, nx, dx, s.core.xg.shape().to_vec());
+                register(grads, nw, dw, vec![s.core.c_out, s.core.xg.channels, k, k]);
+                register(grads, nb, db, vec![s.core.c_out]);
             }
         }
 
@@ -531,11 +550,13 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
                 let xg = Plane::of_shape(&dims(&x), PAD);
                 let c_out = dims(&w)[0];
                 let state = HeadState {
-                    src: source(&values(&x), xg, conv),
-                    xg,
-                    weight: values(&w).into_owned(),
-                    c_out,
-                    conv,
+                    core: ConvCore {
+                        src: source(&x, xg, conv),
+                        xg,
+                        weight: values(&w).into_owned(),
+                        c_out,
+                        conv,
+                    },
                     zg: conv.output(xg, c_out, 0),
                 };
                 prep.finish(Arc::new(state), out)
@@ -561,6 +582,7 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
                 let s = ops.state;
                 let [nx, ng, nb] = ops.parents.map(|p| p.map(|n| n.id));
                 let da = grads.consume::<Flex>(&ops.node);
+                let _t = profile::Timer::new(|| format!("norm bwd {:?}", s.shape));
                 let g = norm::backward(&s.z, &values(&da), s.layout, &s.stats, &s.gamma, &s.beta, s.relu);
                 let c = s.gamma.len();
                 register(grads, nx, g.dz, s.shape.clone());
@@ -573,6 +595,7 @@ impl<C: CheckpointStrategy> EngineOps for Autodiff<Flex, C> {
         let (x, ga, be) = (x.into_primitive(), gamma.into_primitive(), beta.into_primitive());
         let shape = dims(&x);
         let l = layout(&shape, rows);
+        let _t = profile::Timer::new(|| format!("norm fwd {shape:?}"));
         let z = values(&x).into_owned();
         let stats = BatchStats::from_moments(&norm::moments(&z, l), norm_spec.epsilon);
         *norm_spec.batch.lock().expect("batch statistics") = Some((stats.mean.clone(), stats.var.clone()));
