@@ -432,3 +432,31 @@ fn every_variant_runs_forward_with_the_right_shape() {
         let _ = Geometry::new(&v, &net.voxel);
     }
 }
+
+#[test]
+fn the_engine_gives_the_reference_logits_after_training() {
+    // A trained network (weights and BatchNorm statistics away from their initial values) gives
+    // the same logits on the engine as on burn's own ops: checkpoints predict as before.
+    for variant in [Variant::Ufo, Variant::LidarOnly] {
+        let net = ci_net(variant);
+        let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+        let cfg = TrainConfig {
+            epochs: 2,
+            ..TrainConfig::ci()
+        };
+        let (model, _) = train(&net, &cfg, &samples, None, None, &mut |_| {}).expect("train");
+        let (v, g, _, _) = prepare(&net, &samples, &[(0, Augment::default()), (3, Augment::default())]);
+        let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().expect("f32 data");
+        let b: Vec<f32> = model
+            .forward_reference(&v, &g)
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 data");
+        let scale = b.iter().fold(1.0f32, |m, x| m.max(x.abs()));
+        let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+        assert!(
+            worst <= 1e-4 * scale,
+            "{variant:?}: logits differ by {worst} (scale {scale})"
+        );
+    }
+}

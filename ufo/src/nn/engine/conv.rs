@@ -264,7 +264,7 @@ impl Pass<'_> {
                 "tap {t:?} outside the source"
             );
         }
-        let band = (dg.batch * dg.height).div_ceil(64).max(8).min(dg.height);
+        let band = (dg.batch * dg.height).div_ceil(32).max(8).min(dg.height);
         let items: Vec<(usize, usize)> = (0..dg.batch)
             .flat_map(|b| (0..dg.height.div_ceil(band)).map(move |k| (b, k * band)))
             .collect();
@@ -612,8 +612,11 @@ mod avx512 {
         }
     }
 
-    /// Weight gradient of one band of rows of image `b`: 4 output x 4 input channels a tile,
-    /// vector accumulators along the rows, one horizontal sum per tile and band.
+    /// Weight gradient of one band of rows of image `b`. A tile is 4 output x 6 input
+    /// channels of one tap (24 vector accumulators); per tile of channels, the rows are taken
+    /// in sub-bands of 4 (their source and gradient rows stay in L1 while all taps use them),
+    /// each tap's accumulators loaded and stored around a sub-band, one horizontal sum per tap
+    /// and tile at the end.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn weight_grad_band(
         pass: &Pass,
@@ -623,53 +626,72 @@ mod avx512 {
         rows: std::ops::Range<usize>,
         g: &mut [f32],
     ) {
-        const T: usize = 4;
+        const CO: usize = 4;
+        const CI: usize = 6;
+        const SUB: usize = 4;
         let sg = pass.src_plane;
         let (cols, plane) = (sg.cols(), sg.plane_len());
         let (c_out, c_in) = (dg.channels, sg.channels);
+        let ntaps = pass.taps.len();
         let zeros = vec![0.0f32; dg.width.max(sg.cols()) + LANES];
         let nvec = dg.width.div_ceil(LANES);
         let tail = mask(dg.width - (nvec - 1) * LANES);
-        for (t, tap) in pass.taps.iter().enumerate() {
-            let src_mask = mask(cols - (tap.col + (nvec - 1) * LANES));
-            for co0 in (0..c_out).step_by(T) {
-                for ci0 in (0..c_in).step_by(T) {
-                    let mut acc = [[_mm512_setzero_ps(); T]; T];
-                    for r in rows.clone() {
-                        let d: [*const f32; T] = std::array::from_fn(|j| {
-                            if co0 + j < c_out {
-                                unsafe { dout.as_ptr().add(dg.at(b, co0 + j, r, 0)) }
-                            } else {
-                                zeros.as_ptr()
-                            }
-                        });
-                        let s: [*const f32; T] = std::array::from_fn(|i| {
-                            if ci0 + i < c_in {
-                                let off = (b * c_in + ci0 + i) * plane + (r * pass.row_step + tap.row) * cols + tap.col;
-                                unsafe { pass.src.as_ptr().add(off) }
-                            } else {
-                                zeros.as_ptr()
-                            }
-                        });
-                        for v in 0..nvec {
-                            let (dm, sm) = if v + 1 == nvec {
-                                (tail, src_mask)
-                            } else {
-                                (0xffff, 0xffff)
-                            };
-                            let dv: [__m512; T] =
-                                std::array::from_fn(|j| unsafe { _mm512_maskz_loadu_ps(dm, d[j].add(v * LANES)) });
-                            let sv: [__m512; T] =
-                                std::array::from_fn(|i| unsafe { _mm512_maskz_loadu_ps(sm, s[i].add(v * LANES)) });
-                            for j in 0..T {
-                                for i in 0..T {
-                                    acc[j][i] = _mm512_fmadd_ps(dv[j], sv[i], acc[j][i]);
+        let src_masks: Vec<__mmask16> = pass
+            .taps
+            .iter()
+            .map(|tap| mask(cols - (tap.col + (nvec - 1) * LANES)))
+            .collect();
+        let mut accs = vec![[[_mm512_setzero_ps(); CI]; CO]; ntaps];
+        for co0 in (0..c_out).step_by(CO) {
+            for ci0 in (0..c_in).step_by(CI) {
+                for a in accs.iter_mut() {
+                    *a = [[_mm512_setzero_ps(); CI]; CO];
+                }
+                let mut r0 = rows.start;
+                while r0 < rows.end {
+                    let r1 = (r0 + SUB).min(rows.end);
+                    for (t, tap) in pass.taps.iter().enumerate() {
+                        let mut acc = accs[t];
+                        for r in r0..r1 {
+                            let d: [*const f32; CO] = std::array::from_fn(|j| {
+                                if co0 + j < c_out {
+                                    unsafe { dout.as_ptr().add(dg.at(b, co0 + j, r, 0)) }
+                                } else {
+                                    zeros.as_ptr()
+                                }
+                            });
+                            let s: [*const f32; CI] = std::array::from_fn(|i| {
+                                if ci0 + i < c_in {
+                                    let off =
+                                        (b * c_in + ci0 + i) * plane + (r * pass.row_step + tap.row) * cols + tap.col;
+                                    unsafe { pass.src.as_ptr().add(off) }
+                                } else {
+                                    zeros.as_ptr()
+                                }
+                            });
+                            for v in 0..nvec {
+                                let (dm, sm) = if v + 1 == nvec {
+                                    (tail, src_masks[t])
+                                } else {
+                                    (0xffff, 0xffff)
+                                };
+                                let dv: [__m512; CO] =
+                                    std::array::from_fn(|j| unsafe { _mm512_maskz_loadu_ps(dm, d[j].add(v * LANES)) });
+                                for i in 0..CI {
+                                    let sv = unsafe { _mm512_maskz_loadu_ps(sm, s[i].add(v * LANES)) };
+                                    for j in 0..CO {
+                                        acc[j][i] = _mm512_fmadd_ps(dv[j], sv, acc[j][i]);
+                                    }
                                 }
                             }
                         }
+                        accs[t] = acc;
                     }
-                    for j in 0..T.min(c_out - co0) {
-                        for i in 0..T.min(c_in - ci0) {
+                    r0 = r1;
+                }
+                for (t, acc) in accs.iter().enumerate() {
+                    for j in 0..CO.min(c_out - co0) {
+                        for i in 0..CI.min(c_in - ci0) {
                             g[(t * c_out + co0 + j) * c_in + ci0 + i] += _mm512_reduce_add_ps(acc[j][i]);
                         }
                     }
