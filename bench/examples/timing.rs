@@ -2,7 +2,7 @@
 //! profile to see where a training step goes). `cargo run --release -p bench --example timing -- lean 8`
 use std::time::Instant;
 
-use burn::optim::{AdamConfig, GradientsParams, Optimizer};
+use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 use parry3d::math::{Pose, Rot3, Vector};
 use sim::scenario::spec::PipelinePreset;

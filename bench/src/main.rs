@@ -107,9 +107,13 @@ enum Command {
         /// Plain cross-entropy instead of Eq. 5.
         #[arg(long)]
         plain_loss: bool,
-        /// Epochs (default: the preset's).
+        /// Optimiser steps of batch 8 (default: 12 epochs, 150 to 1500; the paper preset: its 30
+        /// epochs). Training stops earlier once the validation loss has flattened.
         #[arg(long, value_parser = at_least_one)]
-        epochs: Option<usize>,
+        steps: Option<usize>,
+        /// Seed of the initial weights, the batch order and the augmentations.
+        #[arg(long, default_value_t = bench::pipeline::methods::seed(0))]
+        seed: u64,
         /// Use every n-th training frame.
         #[arg(long, value_parser = at_least_one, default_value_t = 1)]
         stride: usize,
@@ -192,14 +196,16 @@ fn out_or(out: Option<PathBuf>, scenario: &Scenario, sub: &str) -> PathBuf {
 fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::TrainOptions, stride: usize) -> Result<()> {
     let seg = ImageSegmenter::load(labels)?;
     let (grid, frames) = split::load_split(recordings, labels, &seg, Split::Train.prefix(), stride)?;
-    let s = train::train_on(&frames, &grid, &seg, out, &opt)?;
+    let (frames, validation) = run::hold_out(frames, 0.15);
+    let s = train::train_on(&frames, &validation, &grid, &seg, out, &opt)?;
     let losses = &s.report.losses;
     println!(
-        "trained {} on {} frames: {} steps in {:.0} s, loss {:.3} -> {:.3}; model in {}",
+        "trained {} on {} frames: {} steps in {:.0} s ({:.1} frames/s), loss {:.3} -> {:.3}; model in {}",
         opt.variant.name(),
         s.frames,
         s.report.steps,
         s.report.wall_s,
+        s.report.frames_per_s,
         losses.first().copied().unwrap_or(f32::NAN),
         losses.last().copied().unwrap_or(f32::NAN),
         out.display()
@@ -213,7 +219,7 @@ fn predict_command(recordings: &Path, labels: &Path, model: &Path, out: &Path, w
     let (grid, frames) = split::load_split(recordings, labels, &seg, which.prefix(), 1)?;
     train::check_model_fits(&net.config, &grid, &seg, model, labels)?;
     let s = predict::predict_on(&frames, &grid, &net, net.config.variant.name(), out)?;
-    print!("{}", table::table(&[&s]));
+    print!("{}", table::table_one(&s));
     for l in &s.latency {
         println!("{:>16}: median {:.1} ms, p99 {:.1} ms", l.stage, l.median_ms, l.p99_ms);
     }
@@ -280,13 +286,15 @@ fn dispatch(command: Command) -> Result<()> {
             out,
             variant,
             plain_loss,
-            epochs,
+            steps,
+            seed,
             stride,
         } => {
             let opt = train::TrainOptions {
                 variant: variant.into(),
                 uncertainty_weighted: !plain_loss,
-                epochs,
+                steps,
+                seed,
             };
             train_command(&recordings, &labels, &out, opt, stride)?;
         }

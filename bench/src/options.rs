@@ -112,6 +112,16 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
     }
 }
 
+/// How much a run measures: `quick` fits the default scenario into about 15 minutes on 2
+/// cores; `full` is the longer protocol for users with hours (or a GPU): every frame, 5 seeds,
+/// the paper's budget of 30 epochs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    Quick,
+    Full,
+}
+
 /// Options of `run`, `ablate` and sweep cells (a sweep file's `[run]` table and its `run.*`
 /// axes set the same fields).
 #[derive(clap::Args, Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,16 +136,23 @@ pub struct RunOptions {
     /// Training steps of the segmentation network.
     #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().seg_steps)]
     pub seg_steps: usize,
-    /// Fusion-network epochs. 1 by default so that the default scenario finishes in about
-    /// 10 minutes on 2 cores; the paper trains 30.
-    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().epochs)]
-    pub epochs: usize,
-    /// Train on every n-th frame of the training sequences.
-    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().train_stride)]
-    pub train_stride: usize,
-    /// Predict every n-th frame of the evaluation sequences.
-    #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().eval_stride)]
-    pub eval_stride: usize,
+    /// The protocol (defaults of steps, seeds and strides).
+    #[arg(long, value_enum, default_value_t = RunOptions::default().protocol)]
+    pub protocol: Protocol,
+    /// Optimiser steps (batch 8) of each fusion network; default: sized to the training
+    /// frames (12 epochs, 150 to 1500 steps; `full`: the paper's 30 epochs). Training stops
+    /// earlier when the validation loss has flattened.
+    #[arg(long, value_parser = at_least_one)]
+    pub steps: Option<usize>,
+    /// Seeds per method: scores are means and spreads over them. Default 3 (`full`: 5).
+    #[arg(long, value_parser = at_least_one)]
+    pub seeds: Option<usize>,
+    /// Train on every n-th frame of the training sequences (default 3; `full`: 1).
+    #[arg(long, value_parser = at_least_one)]
+    pub train_stride: Option<usize>,
+    /// Predict every n-th frame of the evaluation sequences (default 3; `full`: 1).
+    #[arg(long, value_parser = at_least_one)]
+    pub eval_stride: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -144,24 +161,60 @@ impl Default for RunOptions {
             segmenter: SegmenterKind::Network,
             noise: 0.2,
             seg_steps: 300,
-            epochs: 1,
-            train_stride: 12,
-            eval_stride: 3,
+            protocol: Protocol::Quick,
+            steps: None,
+            seeds: None,
+            train_stride: None,
+            eval_stride: None,
         }
     }
 }
 
 impl RunOptions {
-    /// Checks what serde cannot (a sweep file's values): strides and steps >= 1, noise in [0, 1].
+    /// Seeds per method.
+    pub fn seeds(&self) -> usize {
+        self.seeds.unwrap_or(match self.protocol {
+            Protocol::Quick => 3,
+            Protocol::Full => 5,
+        })
+    }
+
+    pub fn train_stride(&self) -> usize {
+        self.train_stride.unwrap_or(match self.protocol {
+            Protocol::Quick => 3,
+            Protocol::Full => 1,
+        })
+    }
+
+    pub fn eval_stride(&self) -> usize {
+        self.eval_stride.unwrap_or(match self.protocol {
+            Protocol::Quick => 3,
+            Protocol::Full => 1,
+        })
+    }
+
+    /// Optimiser steps for `frames` training frames of batch 8.
+    pub fn steps_for(&self, frames: usize) -> usize {
+        let epoch = frames.div_ceil(8).max(1);
+        self.steps.unwrap_or(match self.protocol {
+            Protocol::Quick => (12 * epoch).clamp(150, 1500),
+            Protocol::Full => 30 * epoch,
+        })
+    }
+
+    /// Checks what serde cannot (a sweep file's values): counts >= 1, noise in [0, 1].
     pub fn check(&self) -> Result<(), String> {
         let mut errors = Vec::new();
         for (field, v) in [
-            ("seg_steps", self.seg_steps),
-            ("epochs", self.epochs),
+            ("seg_steps", Some(self.seg_steps)),
+            ("steps", self.steps),
+            ("seeds", self.seeds),
             ("train_stride", self.train_stride),
             ("eval_stride", self.eval_stride),
         ] {
-            if v < 1 {
+            if let Some(v) = v
+                && v < 1
+            {
                 errors.push(format!("run.{field} = {v}: must be >= 1"));
             }
         }
@@ -194,20 +247,31 @@ mod tests {
     fn serde_and_clap_share_the_defaults() {
         let from_toml: RunOptions = toml::from_str("").expect("empty table");
         assert_eq!(from_toml, RunOptions::default());
-        let partial: RunOptions = toml::from_str("segmenter = \"oracle\"\nepochs = 2").expect("partial table");
+        let partial: RunOptions = toml::from_str("segmenter = \"oracle\"\nsteps = 20").expect("partial table");
         assert_eq!(partial.segmenter, SegmenterKind::Oracle);
-        assert_eq!(partial.epochs, 2);
-        assert_eq!(partial.train_stride, RunOptions::default().train_stride);
+        assert_eq!(partial.steps, Some(20));
+        assert_eq!(partial.train_stride(), RunOptions::default().train_stride());
         assert!(
-            toml::from_str::<RunOptions>("epoch = 2").is_err(),
+            toml::from_str::<RunOptions>("step = 2").is_err(),
             "unknown fields are errors"
         );
         let bad = RunOptions {
-            train_stride: 0,
+            train_stride: Some(0),
             noise: 2.0,
             ..RunOptions::default()
         };
         let message = bad.check().expect_err("invalid");
+        // The protocols' defaults.
+        let full = RunOptions {
+            protocol: Protocol::Full,
+            ..RunOptions::default()
+        };
+        assert_eq!((full.seeds(), full.train_stride(), full.steps_for(80)), (5, 1, 300));
+        let quick = RunOptions::default();
+        assert_eq!(
+            (quick.seeds(), quick.steps_for(80), quick.steps_for(8000)),
+            (3, 150, 1500)
+        );
         assert!(
             message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),
             "{message}"

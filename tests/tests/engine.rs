@@ -15,6 +15,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use ufo::nn::engine::layers::{
     ConvBnRelu, bn_relu_padded, bn_relu_rows, conv_head, pad_tensor, resize_padded, scatter_rows, unpad_tensor,
+    with_momentum_at_least,
 };
 
 fn vec_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -215,4 +216,35 @@ fn resize_head_norm_and_scatter_equal_burn() {
         .permute([0, 3, 1, 2]);
     let got = unpad_tensor(scatter_rows(rows, Arc::new(cells), b, h, w));
     assert_close("scatter", vec_of(got), vec_of(dense), 0.0);
+}
+
+#[test]
+fn a_raised_momentum_moves_the_running_statistics_by_hand_computed_amounts() {
+    // Rows (1, 10), (3, 30): batch mean (2, 20), variance (1, 100) (biased, as burn's).
+    let device = Device::flex().autodiff();
+    let rows = || Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 10.0, 3.0, 30.0], [2, 2]), &device);
+    let stats = |bn: &BatchNorm| {
+        (
+            vec_of(bn.running_mean.value_sync()),
+            vec_of(bn.running_var.value_sync()),
+        )
+    };
+    // burn's own momentum (0.1) from (0, 1): 0.9 * 0 + 0.1 * 2 = 0.2, 0.9 * 1 + 0.1 * 100 = 10.9.
+    let bn: BatchNorm = BatchNormConfig::new(2).init(&device);
+    drop(bn_relu_rows(&bn, rows()));
+    let (mean, var) = stats(&bn);
+    assert_close("mean at 0.1", mean, vec![0.2, 2.0], 1e-5);
+    assert_close("variance at 0.1", var, vec![1.0, 10.9], 1e-5);
+    // Momentum 1: the batch's statistics replace the running ones; outside the scope, 0.1 again.
+    let bn: BatchNorm = BatchNormConfig::new(2).init(&device);
+    with_momentum_at_least(1.0, || drop(bn_relu_rows(&bn, rows())));
+    let (mean, var) = stats(&bn);
+    assert_close("mean at 1", mean, vec![2.0, 20.0], 1e-5);
+    assert_close("variance at 1", var, vec![1.0, 100.0], 1e-5);
+    drop(bn_relu_rows(&bn, rows()));
+    assert_close("mean after the scope", stats(&bn).0, vec![2.0, 20.0], 1e-5);
+    // A floor below burn's momentum leaves it at 0.1.
+    let bn: BatchNorm = BatchNormConfig::new(2).init(&device);
+    with_momentum_at_least(0.01, || drop(bn_relu_rows(&bn, rows())));
+    assert_close("mean at a floor of 0.01", stats(&bn).0, vec![0.2, 2.0], 1e-5);
 }

@@ -330,12 +330,11 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
     let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
     let cfg = TrainConfig {
         augment: false,
-        epochs: 60,
         learning_rate: 5e-3,
         checkpoint_every: 1000,
-        ..TrainConfig::ci()
+        ..TrainConfig::tiny(120)
     };
-    let (model, report) = train(&net, &cfg, &samples, None, None, &mut |_| {}).expect("training");
+    let (model, report) = train(&net, &cfg, &samples, &[], None, None, &mut |_| {}).expect("training");
     let first = report.losses[..4].iter().sum::<f32>() / 4.0;
     let last = report.losses[report.losses.len() - 4..].iter().sum::<f32>() / 4.0;
     let mut accuracies = Vec::new();
@@ -371,16 +370,15 @@ fn training_resumes_after_a_kill() {
     let net = ci_net(Variant::LidarOnly);
     let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
     let cfg = TrainConfig {
-        epochs: 3,
         checkpoint_every: 2,
-        ..TrainConfig::ci()
+        ..TrainConfig::tiny(6)
     };
     let dir = std::env::temp_dir().join(format!("ufo-resume-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     // "Killed" after 3 steps: the last checkpoint is at step 2.
-    let (_, first) = train(&net, &cfg, &samples, Some(&dir), Some(3), &mut |_| {}).expect("first run");
+    let (_, first) = train(&net, &cfg, &samples, &[], Some(&dir), Some(3), &mut |_| {}).expect("first run");
     assert_eq!(first.steps, 3);
-    let (_, second) = train(&net, &cfg, &samples, Some(&dir), None, &mut |_| {}).expect("resumed run");
+    let (_, second) = train(&net, &cfg, &samples, &[], Some(&dir), None, &mut |_| {}).expect("resumed run");
     assert_eq!(second.resumed_from, 2, "resumes from the last checkpoint");
     assert_eq!(second.steps, 6, "and finishes the run");
     assert_eq!(second.losses.len(), 6);
@@ -392,12 +390,12 @@ fn training_resumes_after_a_kill() {
     // Another configuration on the same folder is an error that says what changed; the
     // checkpoint is left as it was.
     let other = TrainConfig {
-        epochs: 4,
+        steps: 8,
         ..cfg.clone()
     };
     let before = std::fs::read(dir.join("state.json")).expect("state");
-    let err = train(&net, &other, &samples, Some(&dir), None, &mut |_| {}).expect_err("config changed");
-    assert!(err.to_string().contains("train.epochs: 3 -> 4"), "{err}");
+    let err = train(&net, &other, &samples, &[], Some(&dir), None, &mut |_| {}).expect_err("config changed");
+    assert!(err.to_string().contains("train.steps: 6 -> 8"), "{err}");
     assert_eq!(
         std::fs::read(dir.join("state.json")).expect("state"),
         before,
@@ -440,11 +438,8 @@ fn the_engine_gives_the_reference_logits_after_training() {
     for variant in [Variant::Ufo, Variant::LidarOnly] {
         let net = ci_net(variant);
         let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
-        let cfg = TrainConfig {
-            epochs: 2,
-            ..TrainConfig::ci()
-        };
-        let (model, _) = train(&net, &cfg, &samples, None, None, &mut |_| {}).expect("train");
+        let cfg = TrainConfig::tiny(4);
+        let (model, _) = train(&net, &cfg, &samples, &[], None, None, &mut |_| {}).expect("train");
         let (v, g, _, _) = prepare(&net, &samples, &[(0, Augment::default()), (3, Augment::default())]);
         let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().expect("f32 data");
         let b: Vec<f32> = model
@@ -459,4 +454,64 @@ fn the_engine_gives_the_reference_logits_after_training() {
             "{variant:?}: logits differ by {worst} (scale {scale})"
         );
     }
+}
+
+#[test]
+fn validation_keeps_the_best_weights_and_stops_on_a_plateau() {
+    use ufo::train::validation_loss;
+    let net = ci_net(Variant::LidarOnly);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let held_out: Vec<TrainSample> = (4..6).map(|f| synthetic_sample(&net, f)).collect();
+    // A rate high enough to stall: validations every 2 steps, stop after 2 without 1% gain.
+    let cfg = TrainConfig {
+        validate_every: 2,
+        patience: Some(2),
+        learning_rate: 2e-2,
+        ..TrainConfig::tiny(60)
+    };
+    let (model, report) = train(&net, &cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
+    assert!(!report.validation.is_empty());
+    let best = report.best_step.expect("a best step");
+    let best_loss = report
+        .validation
+        .iter()
+        .find(|v| v.step == best)
+        .expect("best validation")
+        .loss;
+    assert!(
+        report.validation.iter().all(|v| v.loss >= best_loss),
+        "the best is the minimum"
+    );
+    // The returned network is the best one: its validation loss is the recorded best.
+    let again = validation_loss(&model, &net, &cfg, &held_out);
+    assert!(
+        (again - best_loss).abs() < 1e-4 * best_loss.max(1.0),
+        "{again} vs {best_loss}"
+    );
+    if report.stopped_early {
+        assert!(report.steps < 60 && report.plateaued);
+    }
+}
+
+#[test]
+fn inference_is_as_good_as_training_after_a_short_run() {
+    // BatchNorm's exponential running statistics (momentum 0.1, from (0, 1)) trail a network
+    // trained at a high rate by tens of steps: on the CI scenario, 30 steps left inference at a
+    // loss of 2.04 where training had reached 1.32. Precise statistics at the end close the gap.
+    use ufo::train::validation_loss;
+    let net = ci_net(Variant::LidarOnly);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = TrainConfig {
+        batch: 4,
+        augment: false,
+        ..TrainConfig::fast(30)
+    };
+    let (model, report) = train(&net, &cfg, &samples, &[], None, None, &mut |_| {}).expect("train");
+    let training = report.losses[report.losses.len() - 5..].iter().sum::<f32>() / 5.0;
+    let inference = validation_loss(&model, &net, &cfg, &samples);
+    eprintln!("training-mode loss {training:.3}, inference on the same frames {inference:.3}");
+    assert!(
+        inference <= 1.1 * training,
+        "inference {inference} vs training {training}"
+    );
 }

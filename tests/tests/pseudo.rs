@@ -95,7 +95,9 @@ fn a_moving_actor_leaves_no_trail() {
 #[test]
 fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_noise_hurts() {
     let frames = frames(30);
-    let cfg = config();
+    // Only points the depth image shows unoccluded: the paper's projection without the cost of
+    // occlusion (measured below).
+    let cfg = config().with_visibility_filter();
     let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
     let exact_points: Vec<LabelledPoints> = frames.iter().map(|f| label_points_exact(f, &cfg)).collect();
     let exact = aggregate_all(&cfg, &exact_points, &poses);
@@ -123,6 +125,24 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
     let agree = clean.accuracy_vs_exact_aggregated.expect("cells");
     eprintln!("exact-image pseudo-labels vs exact aggregated truth: {agree:.4}");
     assert!(agree >= 0.95, "pseudo vs exact aggregated: {agree}");
+    // The paper's projection labels occluded points with the occluder's class: worse.
+    let paper = config();
+    let pts: Vec<LabelledPoints> = frames.iter().map(|f| label_points(f, &paper, &f.image.label)).collect();
+    let exact_paper: Vec<LabelledPoints> = frames.iter().map(|f| label_points_exact(f, &paper)).collect();
+    let (pseudo, truth) = (
+        aggregate_all(&paper, &pts, &poses),
+        aggregate_all(&paper, &exact_paper, &poses),
+    );
+    let mut audit = Audit::default();
+    for (k, p) in pseudo.iter().enumerate() {
+        audit.add(p, &truth[k], &frames[k].bev_truth.as_ref().expect("truth").labels);
+    }
+    let unfiltered = audit.report().accuracy_vs_exact_aggregated.expect("cells");
+    eprintln!("the paper's projection (occluded points too): {unfiltered:.4}");
+    assert!(
+        unfiltered < agree,
+        "occlusion costs the paper's projection: {unfiltered} vs {agree}"
+    );
     for e in &exact {
         assert!(e.uncertainty.iter().all(|&u| (0.0..=1.0).contains(&u)));
         assert!(

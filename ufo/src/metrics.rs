@@ -4,7 +4,7 @@
 use sim::{Class, UNKNOWN_LABEL};
 
 /// K x K counts: `counts[truth][prediction]`.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ConfusionMatrix {
     pub counts: [[u64; Class::COUNT]; Class::COUNT],
 }
@@ -60,6 +60,13 @@ impl ConfusionMatrix {
     pub fn mean_iou(&self) -> Option<f64> {
         let v: Vec<f64> = Class::ALL.iter().filter_map(|&c| self.iou(c)).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// Mean IoU over all K classes, an absent class counting 0: semantic-kitti-api's
+    /// convention (`np_ioueval.py` divides by `union + 1e-15`). `None` when nothing was scored.
+    pub fn mean_iou_all_classes(&self) -> Option<f64> {
+        (self.total() > 0)
+            .then(|| Class::ALL.iter().map(|&c| self.iou(c).unwrap_or(0.0)).sum::<f64>() / Class::COUNT as f64)
     }
 
     /// Overall accuracy: sum TP / sum (TP + FP) = correct cells / scored cells.
@@ -139,6 +146,8 @@ mod tests {
         // Classes absent from both are n/a, not 0 or 1.
         assert_eq!(m.iou(Class::Bush), None);
         assert!((m.mean_iou().expect("miou") - (42.0 / 48.0 + 1.0 / 7.0) / 2.0).abs() < 1e-12);
+        // semantic-kitti-api averages over every class, absent ones at 0.
+        assert!((m.mean_iou_all_classes().expect("all") - (42.0 / 48.0 + 1.0 / 7.0) / 10.0).abs() < 1e-12);
         // Mean precision: class 0: 42/45, class 1: 1/4.
         assert!((m.mean_precision().expect("mp") - (42.0 / 45.0 + 0.25) / 2.0).abs() < 1e-12);
     }

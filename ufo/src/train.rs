@@ -1,7 +1,8 @@
 //! Training of the fusion network (section III-C): Eq. 5, the uncertainty-weighted
 //! cross-entropy, weight 1 / (1 + u / tau) per cell with unknown cells ignored; Adam; the
-//! paper's augmentations; safetensors checkpoints written atomically, and resumption from the
-//! last one.
+//! paper's augmentations; a learning-rate schedule; a validation loss on held-out frames with
+//! early stopping and the best weights kept; safetensors checkpoints written atomically, and
+//! resumption from the last one.
 //!
 //! The data stream is a function of (seed, step): the shuffle of each epoch and the
 //! augmentation of each sample are drawn from them, so a resumed run sees the same batches as
@@ -22,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use sim::rng::mix_unincremented as mix;
 use sim::{Class, UNKNOWN_LABEL};
 
+use crate::nn::engine::layers::with_momentum_at_least;
 use crate::nn::fusion::{FusionNet, Geometry, NetConfig};
 use crate::voxel::{Augment, ScanInput, Voxels, voxelise};
 
@@ -34,65 +36,139 @@ pub struct TrainSample {
     pub uncertainty: Vec<f32>,
 }
 
+/// The learning rate over a run.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// The peak rate throughout (the paper gives no schedule).
+    Constant,
+    /// Linear warm-up from 0 over `warmup_steps`, then a cosine from the peak down to
+    /// `final_fraction` of it at the last step.
+    WarmupCosine { warmup_steps: usize, final_fraction: f64 },
+}
+
+impl Schedule {
+    /// The rate of step `step` (0-based) of `total`.
+    pub fn rate(&self, peak: f64, step: usize, total: usize) -> f64 {
+        match *self {
+            Schedule::Constant => peak,
+            Schedule::WarmupCosine {
+                warmup_steps,
+                final_fraction,
+            } => {
+                if step < warmup_steps {
+                    return peak * (step + 1) as f64 / warmup_steps as f64;
+                }
+                let span = total.saturating_sub(warmup_steps).max(1) as f64;
+                let p = ((step - warmup_steps) as f64 / span).min(1.0);
+                let low = peak * final_fraction;
+                low + 0.5 * (peak - low) * (1.0 + (std::f64::consts::PI * p).cos())
+            }
+        }
+    }
+}
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
-    /// Adam learning rate. Paper: 3e-4.
+    /// Adam's (peak) learning rate. Paper: 3e-4.
     pub learning_rate: f64,
+    pub schedule: Schedule,
     /// Frames per step. Paper: 8.
     pub batch: usize,
-    /// Passes over the training frames. Paper: 30.
-    pub epochs: usize,
+    /// Optimiser steps: the budget (the paper's 30 epochs are `30 * frames / batch`).
+    pub steps: usize,
     /// Eq. 5's smoothness coefficient; the paper does not give its value: 0.5 here.
     pub tau: f32,
     /// Eq. 5 (true) or plain cross-entropy (false).
     pub uncertainty_weighted: bool,
     /// Flip, +-5 m translation, +-pi/4 rotation.
     pub augment: bool,
+    /// Initial weights, batch order and augmentations.
     pub seed: u64,
     /// Steps between checkpoints.
     pub checkpoint_every: usize,
+    /// Steps between validations (0: none).
+    pub validate_every: usize,
+    /// Early stop after this many validations without a relative improvement of
+    /// `min_improvement` of the best validation loss (none: run every step).
+    pub patience: Option<usize>,
+    pub min_improvement: f64,
+    /// No early stop before this step: in the first steps BatchNorm's running statistics
+    /// (momentum 0.1) trail weights that move fast, so the validation loss (taken with
+    /// them) can rise while the network learns.
+    pub min_steps: usize,
+    /// Training batches whose statistics replace BatchNorm's running ones (their plain mean)
+    /// before every validation and at the end: "precise BN" (Wu and Johnson, 2021). The
+    /// exponential average (momentum 0.1) trails weights that move fast by tens of steps,
+    /// and inference with it is then far worse than the network is.
+    pub precise_bn_batches: usize,
 }
 
 impl TrainConfig {
-    /// The paper's: Adam 3e-4, batch 8, 30 epochs, augmentations on.
-    pub fn paper() -> TrainConfig {
+    /// The paper's: Adam 3e-4 at a constant rate, batch 8, 30 epochs over `frames`,
+    /// augmentations on; validated every epoch, no early stop.
+    pub fn paper(frames: usize) -> TrainConfig {
+        let epoch = frames.div_ceil(8).max(1);
         TrainConfig {
             learning_rate: 3e-4,
+            schedule: Schedule::Constant,
             batch: 8,
-            epochs: 30,
+            steps: 30 * epoch,
             tau: 0.5,
             uncertainty_weighted: true,
             augment: true,
             seed: 7,
-            checkpoint_every: 200,
+            checkpoint_every: epoch,
+            validate_every: epoch,
+            patience: None,
+            min_improvement: 0.01,
+            min_steps: 0,
+            precise_bn_batches: 4,
         }
     }
 
-    /// Scaled for 2 cores: batch 2, 3 epochs, a larger step (2e-3) to learn in few steps.
-    pub fn lean() -> TrainConfig {
+    /// Sized for 2 cores: batch 8, a higher peak (1e-3) with 5% warm-up and a cosine to 5%,
+    /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement once half
+    /// the budget is spent.
+    pub fn fast(steps: usize) -> TrainConfig {
+        let steps = steps.max(1);
         TrainConfig {
-            learning_rate: 2e-3,
-            batch: 2,
-            epochs: 3,
-            checkpoint_every: 50,
-            ..TrainConfig::paper()
+            learning_rate: 1e-3,
+            schedule: Schedule::WarmupCosine {
+                warmup_steps: (steps / 20).max(1),
+                final_fraction: 0.05,
+            },
+            batch: 8,
+            steps,
+            checkpoint_every: (steps / 10).max(1),
+            validate_every: (steps / 20).max(1),
+            patience: Some(5),
+            min_steps: steps / 2,
+            ..TrainConfig::paper(8)
         }
     }
 
-    /// Tiny, for tests.
-    pub fn ci() -> TrainConfig {
+    /// Tiny, for tests: batch 2, a high constant rate, no validation.
+    pub fn tiny(steps: usize) -> TrainConfig {
         TrainConfig {
             learning_rate: 3e-3,
             batch: 2,
-            epochs: 2,
+            steps,
             checkpoint_every: 20,
-            ..TrainConfig::paper()
+            validate_every: 0,
+            patience: None,
+            ..TrainConfig::paper(8)
         }
     }
 
     pub fn steps_per_epoch(&self, samples: usize) -> usize {
-        samples.div_ceil(self.batch.max(1))
+        samples.div_ceil(self.batch.max(1)).max(1)
+    }
+
+    /// Passes over `samples` frames the budget makes.
+    pub fn epochs(&self, samples: usize) -> f64 {
+        (self.steps * self.batch) as f64 / samples.max(1) as f64
     }
 }
 
@@ -150,17 +226,56 @@ pub struct StepReport {
     pub step: usize,
     pub total: usize,
     pub loss: f32,
+    pub learning_rate: f64,
     pub frames_per_s: f64,
+    /// The last validation loss, if any yet.
+    pub validation_loss: Option<f32>,
+}
+
+/// One validation: the mean loss over the held-out frames after `step` steps.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Validation {
+    pub step: usize,
+    pub loss: f32,
 }
 
 /// The result of a training run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainReport {
+    /// Steps taken (fewer than the budget after an early stop).
     pub steps: usize,
     /// The step this run started from (non-zero after a resume).
     pub resumed_from: usize,
+    /// Training loss per step.
     pub losses: Vec<f32>,
+    pub validation: Vec<Validation>,
+    /// The step whose weights were kept (best validation loss), if validated.
+    pub best_step: Option<usize>,
+    pub stopped_early: bool,
+    /// Whether the validation loss flattened: an early stop, or less than 2% improvement of
+    /// the best validation loss over the last 30% of the run (at least 4 validations).
+    pub plateaued: bool,
+    pub frames_seen: usize,
     pub wall_s: f64,
+    pub frames_per_s: f64,
+}
+
+/// The plateau test of [`TrainReport::plateaued`] on a validation curve of a run of `total` steps.
+pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -> bool {
+    if stopped_early {
+        return true;
+    }
+    if validation.len() < 4 {
+        return false;
+    }
+    let cut = (total as f64 * 0.7) as usize;
+    let early = validation
+        .iter()
+        .filter(|v| v.step <= cut)
+        .map(|v| v.loss)
+        .fold(f32::INFINITY, f32::min);
+    let best = validation.iter().map(|v| v.loss).fold(f32::INFINITY, f32::min);
+    early.is_finite() && (early - best) / early.abs().max(1e-9) < 0.02
 }
 
 #[derive(Serialize, Deserialize)]
@@ -169,6 +284,9 @@ struct CheckpointState {
     net: NetConfig,
     train: TrainConfig,
     losses: Vec<f32>,
+    validation: Vec<Validation>,
+    best_step: Option<usize>,
+    since_best: usize,
 }
 
 /// Per cell: the Eq. 5 weight times the one-hot label, `[B, K, H, W]`, and the labelled cells.
@@ -275,14 +393,74 @@ pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, T
     Ok(model)
 }
 
-/// Trains a network; with `checkpoints`, writes `model.safetensors` + `state.json` there every
+/// Mean Eq. 5 loss of the network in evaluation mode over `samples` (no augmentation), in
+/// batches of `batch`.
+/// Replaces BatchNorm's running statistics by the mean of `cfg.precise_bn_batches` training
+/// batches' statistics under the current weights (training-mode forwards, no backward).
+fn precise_batch_norm(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], step: usize) {
+    for k in 0..cfg.precise_bn_batches {
+        let batch = batch_of(cfg, samples.len(), step + k);
+        let (v, g, _, _) = prepare(net_cfg, samples, &batch);
+        with_momentum_at_least(1.0 / (k + 1) as f64, || drop(model.forward(&v, &g)));
+    }
+    sync_running_statistics(model);
+}
+
+/// Folds the last pending running-statistics update into the value a checkpoint records
+/// (burn keeps a forward's update aside until the next one, or until `valid()`).
+fn sync_running_statistics(model: &FusionNet) {
+    drop(model.clone().valid());
+}
+
+pub fn validation_loss(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample]) -> f32 {
+    let device = Device::flex();
+    let cells = net_cfg.voxel.grid.len();
+    let [h, w, _] = net_cfg.voxel.dims();
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for chunk in (0..samples.len()).collect::<Vec<_>>().chunks(cfg.batch.max(1)) {
+        let batch: Vec<(usize, Augment)> = chunk.iter().map(|&i| (i, Augment::default())).collect();
+        let (v, g, labels, unc) = prepare(net_cfg, samples, &batch);
+        let lr: Vec<&[u8]> = labels.iter().map(Vec::as_slice).collect();
+        let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
+        let (t, labelled) = loss_targets(&lr, &ur, cells, cfg.tau, cfg.uncertainty_weighted);
+        let targets = Tensor::<4>::from_data(TensorData::new(t, [batch.len(), Class::COUNT, h, w]), &device);
+        let loss = weighted_cross_entropy(model.forward(&v, &g), targets, labelled).into_scalar::<f32>();
+        sum += loss as f64 * labelled as f64;
+        n += labelled;
+    }
+    (sum / n.max(1) as f64) as f32
+}
+
+fn weights_bytes<M: ModuleSnapshot>(model: &M) -> Result<Vec<u8>, TrainError> {
+    let err = |message: String| TrainError::Checkpoint {
+        path: PathBuf::from("<memory>"),
+        message,
+    };
+    let mut store = SafetensorsStore::from_bytes(None);
+    model.save_into(&mut store).map_err(|e| err(format!("{e:?}")))?;
+    store.get_bytes().map_err(|e| err(format!("{e:?}")))
+}
+
+fn from_bytes<M: ModuleSnapshot>(mut model: M, bytes: Vec<u8>) -> Result<M, TrainError> {
+    let mut store = SafetensorsStore::from_bytes(Some(bytes));
+    model.load_from(&mut store).map_err(|e| TrainError::Checkpoint {
+        path: PathBuf::from("<memory>"),
+        message: format!("{e:?}"),
+    })?;
+    Ok(model)
+}
+
+/// Trains a network on `samples`, validating on `validation` (held-out frames); with
+/// `checkpoints`, writes `model.safetensors`, `best.safetensors` and `state.json` there every
 /// `checkpoint_every` steps and at the end, and resumes from them when present (same
 /// configurations). `stop_after` ends the run early after that many steps of this run (what
-/// a kill does, for tests). Returns the network in evaluation mode.
+/// a kill does, for tests). Returns the network with the best validation loss (the last one
+/// without validation) in evaluation mode.
 pub fn train(
     net_cfg: &NetConfig,
     cfg: &TrainConfig,
     samples: &[TrainSample],
+    validation: &[TrainSample],
     checkpoints: Option<&Path>,
     stop_after: Option<usize>,
     on_step: &mut dyn FnMut(StepReport),
@@ -294,9 +472,12 @@ pub fn train(
     device.seed(cfg.seed);
     let mut model = FusionNet::new(net_cfg, &device);
     let mut optim = AdamConfig::new().init();
-    let total = cfg.epochs * cfg.steps_per_epoch(samples.len());
+    let total = cfg.steps;
     let mut start_step = 0;
     let mut losses = Vec::new();
+    let mut validations: Vec<Validation> = Vec::new();
+    let (mut best_step, mut since_best): (Option<usize>, usize) = (None, 0);
+    let mut best: Option<Vec<u8>> = None;
     if let Some(dir) = checkpoints {
         std::fs::create_dir_all(dir).map_err(|e| TrainError::Checkpoint {
             path: dir.to_path_buf(),
@@ -320,30 +501,24 @@ pub fn train(
             model = load_weights(model, &dir.join("model.safetensors"))?;
             start_step = state.step;
             losses = state.losses;
+            validations = state.validation;
+            (best_step, since_best) = (state.best_step, state.since_best);
+            if best_step.is_some() {
+                let path = dir.join("best.safetensors");
+                best = Some(std::fs::read(&path).map_err(|e| TrainError::Checkpoint {
+                    path,
+                    message: e.to_string(),
+                })?);
+            }
         }
     }
     let began = std::time::Instant::now();
     let cells = net_cfg.voxel.grid.len();
     let [h, w, _] = net_cfg.voxel.dims();
-    let save = |model: &FusionNet, step: usize, losses: &[f32]| -> Result<(), TrainError> {
-        let Some(dir) = checkpoints else { return Ok(()) };
-        save_weights(model, &dir.join("model.safetensors"))?;
-        let state = CheckpointState {
-            step,
-            net: net_cfg.clone(),
-            train: cfg.clone(),
-            losses: losses.to_vec(),
-        };
-        let path = dir.join("state.json");
-        sim::fs::write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(|e| {
-            TrainError::Checkpoint {
-                path,
-                message: e.to_string(),
-            }
-        })
-    };
     let mut step = start_step;
-    while step < total {
+    let mut stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && start_step >= cfg.min_steps;
+    let mut frames_this_run = 0usize;
+    while step < total && !stopped_early {
         if stop_after.is_some_and(|n| step - start_step >= n) {
             break;
         }
@@ -354,29 +529,101 @@ pub fn train(
         let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
         let (t, labelled) = loss_targets(&lr, &ur, cells, cfg.tau, cfg.uncertainty_weighted);
         let targets = Tensor::<4>::from_data(TensorData::new(t, [batch.len(), Class::COUNT, h, w]), &device);
-        let loss = weighted_cross_entropy(model.forward(&v, &g), targets, labelled);
+        let momentum = 1.0 / (step + 1) as f64;
+        let logits = with_momentum_at_least(momentum, || model.forward(&v, &g));
+        let loss = weighted_cross_entropy(logits, targets, labelled);
         let value = loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(cfg.learning_rate, model, grads);
+        let rate = cfg.schedule.rate(cfg.learning_rate, step, total);
+        model = optim.step(rate, model, grads);
         losses.push(value);
+        frames_this_run += batch.len();
         step += 1;
+        if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
+            precise_batch_norm(&model, net_cfg, cfg, samples, step);
+            let loss = validation_loss(&model.clone().valid(), net_cfg, cfg, validation);
+            let best_loss = validations
+                .iter()
+                .filter(|v| Some(v.step) == best_step)
+                .map(|v| v.loss)
+                .next();
+            validations.push(Validation { step, loss });
+            match best_loss {
+                Some(b) if loss >= b * (1.0 - cfg.min_improvement as f32) => {
+                    since_best += 1;
+                    if loss < b {
+                        best_step = Some(step);
+                        best = Some(weights_bytes(&model)?);
+                    }
+                }
+                _ => {
+                    best_step = Some(step);
+                    since_best = 0;
+                    best = Some(weights_bytes(&model)?);
+                }
+            }
+            stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && step < total;
+        }
         on_step(StepReport {
             step,
             total,
             loss: value,
+            learning_rate: rate,
             frames_per_s: batch.len() as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+            validation_loss: validations.last().map(|v| v.loss),
         });
-        if step % cfg.checkpoint_every.max(1) == 0 || step == total {
-            save(&model, step, &losses)?;
+        if (step % cfg.checkpoint_every.max(1) == 0 || step == total || stopped_early)
+            && let Some(dir) = checkpoints
+        {
+            sync_running_statistics(&model);
+            save_weights(&model, &dir.join("model.safetensors"))?;
+            if let Some(b) = &best {
+                let path = dir.join("best.safetensors");
+                sim::fs::write_atomic(&path, b).map_err(|e| TrainError::Checkpoint {
+                    path,
+                    message: e.to_string(),
+                })?;
+            }
+            let state = CheckpointState {
+                step,
+                net: net_cfg.clone(),
+                train: cfg.clone(),
+                losses: losses.clone(),
+                validation: validations.clone(),
+                best_step,
+                since_best,
+            };
+            let path = dir.join("state.json");
+            sim::fs::write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(
+                |e| TrainError::Checkpoint {
+                    path,
+                    message: e.to_string(),
+                },
+            )?;
         }
     }
+    if best.is_none() && step > start_step {
+        // No validation chose the weights: the last ones, with precise statistics.
+        precise_batch_norm(&model, net_cfg, cfg, samples, step);
+    }
+    let wall_s = began.elapsed().as_secs_f64();
+    let model = match best {
+        Some(bytes) => from_bytes(model.valid(), bytes)?,
+        None => model.valid(),
+    };
     let report = TrainReport {
         steps: step,
         resumed_from: start_step,
+        plateaued: plateaued(&validations, total, stopped_early),
         losses,
-        wall_s: began.elapsed().as_secs_f64(),
+        validation: validations,
+        best_step,
+        stopped_early,
+        frames_seen: step * cfg.batch,
+        wall_s,
+        frames_per_s: frames_this_run as f64 / wall_s.max(1e-9),
     };
-    Ok((model.valid(), report))
+    Ok((model, report))
 }
 
 /// Cell accuracy of predictions against labels (labelled cells only).
@@ -389,4 +636,46 @@ pub fn cell_accuracy(pred: &[u8], labels: &[u8]) -> f64 {
         }
     }
     ok as f64 / n.max(1) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_schedule_warms_up_then_follows_a_cosine() {
+        let s = Schedule::WarmupCosine {
+            warmup_steps: 10,
+            final_fraction: 0.1,
+        };
+        assert!((s.rate(1.0, 0, 110) - 0.1).abs() < 1e-12);
+        assert!((s.rate(1.0, 9, 110) - 1.0).abs() < 1e-12);
+        assert!((s.rate(1.0, 10, 110) - 1.0).abs() < 1e-12);
+        assert!((s.rate(1.0, 60, 110) - 0.55).abs() < 1e-12, "half way down the cosine");
+        assert!((s.rate(1.0, 110, 110) - 0.1).abs() < 1e-12);
+        assert_eq!(Schedule::Constant.rate(3e-4, 77, 100), 3e-4);
+    }
+
+    #[test]
+    fn a_plateau_is_less_than_2_percent_over_the_last_30_percent() {
+        let v = |pairs: &[(usize, f32)]| {
+            pairs
+                .iter()
+                .map(|&(step, loss)| Validation { step, loss })
+                .collect::<Vec<_>>()
+        };
+        let flat = v(&[(10, 2.0), (40, 1.2), (70, 1.0), (90, 0.995), (100, 0.99)]);
+        assert!(plateaued(&flat, 100, false));
+        let falling = v(&[(10, 2.0), (40, 1.5), (70, 1.2), (90, 1.0), (100, 0.9)]);
+        assert!(!plateaued(&falling, 100, false));
+        assert!(!plateaued(&flat[..3], 100, false), "too few validations");
+        assert!(plateaued(&falling, 100, true), "an early stop is a plateau");
+    }
+
+    #[test]
+    fn the_paper_budget_is_30_epochs_of_batch_8() {
+        let c = TrainConfig::paper(100);
+        assert_eq!((c.batch, c.steps, c.learning_rate), (8, 30 * 13, 3e-4));
+        assert!((c.epochs(100) - 31.2).abs() < 1e-9);
+    }
 }

@@ -4,34 +4,46 @@
 use std::path::Path;
 
 use anyhow::Result;
-use serde::Serialize;
 use sim::Scenario;
 use ufo::nn::fusion::Variant;
 
 use crate::options::RunOptions;
-use crate::pipeline::predict::PredictSummary;
-use crate::pipeline::run::{prepare, train_and_predict};
-use crate::report::{pct, png};
+use crate::pipeline::methods::{self, Lead, MethodResult};
+use crate::pipeline::run::{not_converged, prepare};
+use crate::report::png;
+use crate::report::table::pct_stat;
 
-#[derive(Serialize)]
-struct Row<'a> {
-    variant: Variant,
-    uncertainty_weighted: bool,
-    result: &'a PredictSummary,
-}
-
-fn cells(r: &PredictSummary) -> String {
+/// `mIoU (pseudo) | Acc (pseudo) | mIoU (exact) | Acc (exact)`, mean ± std.
+fn cells(r: &MethodResult) -> String {
     format!(
         "{} | {} | {} | {}",
-        pct(r.against_pseudo.mean_iou),
-        pct(r.against_pseudo.accuracy),
-        pct(r.against_exact.mean_iou),
-        pct(r.against_exact.accuracy)
+        pct_stat(&r.pseudo.mean_iou),
+        pct_stat(&r.pseudo.accuracy),
+        pct_stat(&r.exact_observed.mean_iou),
+        pct_stat(&r.exact_observed.accuracy)
+    )
+}
+
+/// Whether the paper's ordering `a > b` holds on both truths' mIoU.
+fn ordering(label: &str, a: &MethodResult, b: &MethodResult) -> String {
+    let verdict = |x: &crate::pipeline::methods::Stat, y: &crate::pipeline::methods::Stat| match Lead::of(x, y) {
+        Lead::Leads => "holds",
+        Lead::Trails => "reversed",
+        Lead::Within => "not resolved (within the spread)",
+    };
+    format!(
+        "- {label} ({} > {}): pseudo truth {}, exact truth {}\n",
+        a.method,
+        b.method,
+        verdict(&a.pseudo.mean_iou, &b.pseudo.mean_iou),
+        verdict(&a.exact_observed.mean_iou, &b.exact_observed.mean_iou)
     )
 }
 
 pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> {
     let p = prepare(scenario, out, opt)?;
+    let steps = opt.steps_for(p.train_frames.len());
+    let seeds = opt.seeds();
     let runs = [
         (Variant::LidarOnly, false),
         (Variant::LidarOnly, true),
@@ -44,25 +56,31 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     let mut results = Vec::new();
     for (k, &(variant, weighted)) in runs.iter().enumerate() {
         eprintln!(
-            "[ablation {}/{}] {}{}",
+            "[ablation {}/{}] {}{} ({seeds} seeds)",
             k + 1,
             runs.len(),
             variant.name(),
             if weighted { "" } else { " (plain loss)" }
         );
-        results.push(train_and_predict(&p, out, variant, weighted, opt)?.1);
+        results.push(methods::train_and_predict(&p, out, variant, weighted, steps, seeds)?);
     }
     let get = |v: Variant, w: bool| &results[runs.iter().position(|&r| r == (v, w)).expect("run")];
     let mark = |b: bool| if b { "yes" } else { "no" };
     let mut md = format!("# Ablations on `{}`\n\n", scenario.name);
     md.push_str(&format!(
-        "{} training frames (every {}th), {} epoch(s), `{}` segmenter; {} evaluation frames. Figures in %.\n\n",
+        "{} training frames (every {}th), up to {steps} steps of 8, {seeds} seeds per network, `{}` segmenter; \
+         {} evaluation frames. Figures in %, mean ± std over seeds; exact = the exact world truth on the \
+         observed cells.\n\n",
         p.train_frames.len(),
-        opt.train_stride,
-        opt.epochs,
+        opt.train_stride(),
         opt.segmenter,
         p.eval_frames.len()
     ));
+    let all: Vec<&MethodResult> = results.iter().collect();
+    if let Some(line) = not_converged(&all) {
+        md.push_str(&line);
+        md.push_str("\n\n");
+    }
     md.push_str("## Table II: modules\n\n| Semantic fusion | Uncertainty-aware loss | mIoU (pseudo) | Acc (pseudo) | mIoU (exact) | Acc (exact) |\n|---|---|---|---|---|---|\n");
     for (fusion, weighted) in [(false, false), (false, true), (true, false), (true, true)] {
         let v = if fusion { Variant::Ufo } else { Variant::LidarOnly };
@@ -82,16 +100,33 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     ] {
         md.push_str(&format!("| {label} | {} |\n", cells(get(v, false))));
     }
-    let rows: Vec<Row> = runs
-        .iter()
-        .zip(&results)
-        .map(|(&(variant, w), r)| Row {
-            variant,
-            uncertainty_weighted: w,
-            result: r,
-        })
-        .collect();
+    md.push_str("\n## The paper's orderings (a lead only beyond both standard deviations)\n\n");
+    md.push_str(&ordering(
+        "fusion helps",
+        get(Variant::Ufo, false),
+        get(Variant::LidarOnly, false),
+    ));
+    md.push_str(&ordering(
+        "Eq. 5 helps with fusion",
+        get(Variant::Ufo, true),
+        get(Variant::Ufo, false),
+    ));
+    md.push_str(&ordering(
+        "attention helps",
+        get(Variant::Ufo, false),
+        get(Variant::NoAttention, false),
+    ));
+    md.push_str(&ordering(
+        "multi-scale helps",
+        get(Variant::Ufo, false),
+        get(Variant::NoMultiscale, false),
+    ));
+    md.push_str(&ordering(
+        "feature fusion beats early fusion",
+        get(Variant::NoAttention, false),
+        get(Variant::EarlyFusion, false),
+    ));
     png::write_atomic(&out.join("ablation.md"), &md)?;
-    png::write_atomic(&out.join("ablation.json"), &serde_json::to_string_pretty(&rows)?)?;
+    png::write_atomic(&out.join("ablation.json"), &serde_json::to_string_pretty(&results)?)?;
     Ok(md)
 }

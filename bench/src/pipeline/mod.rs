@@ -3,6 +3,7 @@
 //! compositions of them, [`run`] (Table I) and [`ablate`] (Tables II and III).
 
 pub mod ablate;
+pub mod methods;
 pub mod predict;
 pub mod pseudo;
 pub mod recordings;

@@ -16,12 +16,58 @@ use crate::pipeline::recordings::recordings;
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::report::{plot, png};
 
+/// The audit of one sequence's pseudo-labels.
 #[derive(Debug, Serialize)]
 pub struct SequenceAudit {
     pub sequence: String,
     pub frames: usize,
     pub reference_frames_per_s: f64,
+    /// The paper's pseudo-labels against the exact aggregated and the exact world truth.
     pub audit: AuditReport,
+    /// The same with only the points the depth image shows unoccluded (what a simulator can
+    /// do and a real camera cannot): the difference is the cost of occlusion to the paper's
+    /// projection.
+    pub visible_only: AuditReport,
+    /// What the height crop drops of each frame's returns that the camera sees inside the
+    /// BEV crop.
+    pub height_crop: CropStats,
+}
+
+/// Share of a frame's in-view returns inside the BEV crop (x, y) that the height crop drops.
+#[derive(Debug, Serialize)]
+pub struct CropStats {
+    pub z_range_m: (f32, f32),
+    pub mean_share_dropped: f64,
+    pub max_share_dropped: f64,
+    pub per_frame: Vec<f32>,
+}
+
+impl CropStats {
+    fn of(frames: &[sim::Frame], cfg: &PseudoConfig) -> CropStats {
+        let g = &cfg.grid;
+        let per_frame: Vec<f32> = frames
+            .iter()
+            .map(|f| {
+                let (mut seen, mut dropped) = (0usize, 0usize);
+                for p in f.scan.returns() {
+                    let v = p.position();
+                    let inside = v.x >= g.x_min_m && v.x < g.x_max_m && v.y >= g.y_min_m && v.y < g.y_max_m;
+                    if inside && f.camera.project(v).is_some() {
+                        seen += 1;
+                        dropped += (v.z < cfg.z_range_m.0 || v.z > cfg.z_range_m.1) as usize;
+                    }
+                }
+                dropped as f32 / seen.max(1) as f32
+            })
+            .collect();
+        let n = per_frame.len().max(1) as f64;
+        CropStats {
+            z_range_m: cfg.z_range_m,
+            mean_share_dropped: per_frame.iter().map(|&v| v as f64).sum::<f64>() / n,
+            max_share_dropped: per_frame.iter().fold(0.0f32, |m, &v| m.max(v)) as f64,
+            per_frame,
+        }
+    }
 }
 
 pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
@@ -46,11 +92,17 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
                 .expect("template"),
         );
         bar.set_message(name.clone());
+        let visible_cfg = cfg.with_visibility_filter();
         let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
+        let mut visible_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
+        let has_depth = frames.iter().all(|f| !f.image.depth_m.is_empty());
         for f in &frames {
             let seg = segmenter.segment(f);
             points.push(label_points(f, &cfg, &seg));
+            if has_depth {
+                visible_points.push(label_points(f, &visible_cfg, &seg));
+            }
             exact_points.push(label_points_exact(f, &cfg));
             bar.inc(1);
         }
@@ -60,10 +112,23 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
         let pseudo = aggregate_all(&cfg, &points, &poses);
         let rate = frames.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
         let exact = aggregate_all(&cfg, &exact_points, &poses);
+        let visible = if has_depth {
+            aggregate_all(&visible_cfg, &visible_points, &poses)
+        } else {
+            Vec::new()
+        };
         let mut audit = Audit::default();
+        let mut visible_audit = Audit::default();
         let seq_dir = out.join(&name);
         std::fs::create_dir_all(&seq_dir)?;
         ufo::pseudo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
+        // Point labels (the simulator's, or a dataset's annotations) give the exact aggregated truth.
+        if frames
+            .iter()
+            .any(|f| f.scan.returns().any(|p| p.class != UNKNOWN_LABEL))
+        {
+            ufo::pseudo::labels::save(&seq_dir.join("exact.safetensors"), &grid, &exact)?;
+        }
         for (k, f) in frames.iter().enumerate() {
             let Some(truth) = &f.bev_truth else { continue };
             anyhow::ensure!(
@@ -72,6 +137,9 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
                 file.display()
             );
             audit.add(&pseudo[k], &exact[k], &truth.labels);
+            if let Some(v) = visible.get(k) {
+                visible_audit.add(v, &exact[k], &truth.labels);
+            }
             if k % 25 == 0 {
                 // Pseudo-label, uncertainty, exact truth, error map, side by side.
                 let p = &pseudo[k];
@@ -102,6 +170,8 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
             frames: frames.len(),
             reference_frames_per_s: rate,
             audit: report,
+            visible_only: visible_audit.report(),
+            height_crop: CropStats::of(&frames, &cfg),
         });
     }
     png::write_atomic(&out.join("audit.json"), &serde_json::to_string_pretty(&results)?)?;

@@ -10,23 +10,27 @@ use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
 
 use crate::options::RunOptions;
-use crate::pipeline::predict::{PredictSummary, predict_on};
+use crate::pipeline::methods::{self, MethodResult};
 use crate::pipeline::pseudo::{self, SequenceAudit};
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::pipeline::simulate;
 use crate::pipeline::split::{SplitFrame, load_split};
-use crate::pipeline::train::{TrainOptions, TrainSummary, load_model, train_on};
-use crate::report::table::{self, pct};
+use crate::report::table::{self, pct, pct_stat};
 use crate::report::{Latency, png};
 
 /// `metrics.json`.
 #[derive(Serialize)]
 struct RunMetrics<'a> {
     scenario: &'a str,
+    options: &'a RunOptions,
+    /// The steps each network was given (it may stop earlier on a plateau).
+    steps: usize,
     simulation_frames_per_s: f64,
     pseudo_label_audit: &'a [SequenceAudit],
-    training: Vec<&'a TrainSummary>,
-    methods: Vec<&'a PredictSummary>,
+    /// Every method over its seeds: per-seed training, scores and confusion matrices.
+    methods: Vec<&'a MethodResult>,
+    /// All networks' validation losses flattened: the table is a measurement.
+    converged: bool,
     stages: Vec<StageTime>,
 }
 
@@ -38,17 +42,47 @@ pub struct StageTime {
 }
 
 /// The shared first stages of `run`, `ablate` and each sweep cell: simulate, segmentation and
-/// pseudo-labels, image features.
+/// pseudo-labels, image features; the training frames split into training and validation.
 pub struct Prepared {
     pub seg: ImageSegmenter,
     pub grid: BevGrid,
     pub train_frames: Vec<SplitFrame>,
+    /// Held out from the training sequences: the last 15% of each (contiguous), for the
+    /// validation loss.
+    pub validation_frames: Vec<SplitFrame>,
     pub eval_frames: Vec<SplitFrame>,
     pub audit: Vec<SequenceAudit>,
     pub frames: usize,
     pub sim_s: f64,
     pub sim_latency: Vec<Latency>,
     pub stages: Vec<StageTime>,
+}
+
+/// Splits each sequence's frames: the last `share` of each (at least one frame of a sequence
+/// of four or more) is held out.
+pub fn hold_out(frames: Vec<SplitFrame>, share: f64) -> (Vec<SplitFrame>, Vec<SplitFrame>) {
+    let mut counts: std::collections::BTreeMap<String, usize> = Default::default();
+    for f in &frames {
+        *counts.entry(f.sequence.clone()).or_default() += 1;
+    }
+    let (mut train, mut held) = (Vec::new(), Vec::new());
+    let mut seen: std::collections::BTreeMap<String, usize> = Default::default();
+    for f in frames {
+        let n = counts[&f.sequence];
+        let k = seen.entry(f.sequence.clone()).or_default();
+        let held_n = if n >= 4 {
+            ((n as f64 * share).round() as usize).max(1)
+        } else {
+            0
+        };
+        if *k >= n - held_n {
+            held.push(f);
+        } else {
+            train.push(f);
+        }
+        *k += 1;
+    }
+    (train, held)
 }
 
 pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prepared> {
@@ -79,13 +113,15 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     lap("segmentation + pseudo-labels", &mut t);
 
     eprintln!("[3/5] image features");
-    let (grid, train_frames) = load_split(out, &pseudo_dir, &seg, "train", opt.train_stride)?;
-    let (_, eval_frames) = load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride)?;
+    let (grid, all_train) = load_split(out, &pseudo_dir, &seg, "train", opt.train_stride())?;
+    let (train_frames, validation_frames) = hold_out(all_train, 0.15);
+    let (_, eval_frames) = load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride())?;
     lap("image features", &mut t);
     Ok(Prepared {
         seg,
         grid,
         train_frames,
+        validation_frames,
         eval_frames,
         audit,
         frames,
@@ -95,37 +131,32 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     })
 }
 
-/// Trains one variant and predicts the evaluation frames with it.
-pub fn train_and_predict(
-    p: &Prepared,
-    out: &Path,
-    variant: Variant,
-    weighted: bool,
-    opt: &RunOptions,
-) -> Result<(TrainSummary, PredictSummary)> {
-    let name = format!("{}{}", variant.name(), if weighted { "" } else { "_plain" });
-    let o = TrainOptions {
-        variant,
-        uncertainty_weighted: weighted,
-        epochs: Some(opt.epochs),
-    };
-    let model_dir = out.join("models").join(&name);
-    let trained = train_on(&p.train_frames, &p.grid, &p.seg, &model_dir, &o)?;
-    let model = load_model(&model_dir)?;
-    let predicted = predict_on(
-        &p.eval_frames,
-        &p.grid,
-        &model,
-        &name,
-        &out.join("predictions").join(&name),
-    )?;
-    Ok((trained, predicted))
-}
-
 /// What `run` measured.
 pub struct RunResult {
     pub audit: Vec<SequenceAudit>,
-    pub methods: Vec<PredictSummary>,
+    pub methods: Vec<MethodResult>,
+    pub converged: bool,
+}
+
+/// The line a report prints when a network's validation loss was still falling.
+pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
+    let open: Vec<String> = methods
+        .iter()
+        .flat_map(|m| {
+            m.seeds
+                .iter()
+                .filter(|s| !s.train.report.plateaued)
+                .map(move |s| format!("{} seed {}", m.method, s.seed))
+        })
+        .collect();
+    (!open.is_empty()).then(|| {
+        format!(
+            "**Not a measurement**: the validation loss of {} was still falling when training ended \
+             (see the loss curves); give the networks more steps (`--steps`) or frames. The scores below \
+             say what this budget gives, not what the method reaches.",
+            open.join(", ")
+        )
+    })
 }
 
 pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResult> {
@@ -133,47 +164,41 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     let p = prepare(scenario, out, opt)?;
     let mut stages = p.stages.clone();
     let (frames, sim_s, audit) = (p.frames, p.sim_s, &p.audit);
-    let (train_frames, eval_frames) = (&p.train_frames, &p.eval_frames);
+    let steps = opt.steps_for(p.train_frames.len());
+    let seeds = opt.seeds();
 
-    eprintln!("[4/5] train UFO and the LiDAR-only baseline; [5/5] predict the evaluation sequences");
+    eprintln!(
+        "[4/5] train UFO and the LiDAR-only baseline ({seeds} seeds each); [5/5] predict the evaluation sequences"
+    );
     let t = Instant::now();
-    let mut trained = Vec::new();
-    let mut predicted = Vec::new();
+    let mut methods = Vec::new();
     for variant in [Variant::Ufo, Variant::LidarOnly] {
-        let (a, b) = train_and_predict(&p, out, variant, true, opt)?;
-        trained.push(a);
-        predicted.push(b);
+        methods.push(methods::train_and_predict(&p, out, variant, true, steps, seeds)?);
     }
     stages.push(StageTime {
         stage: "train + predict".into(),
         wall_s: t.elapsed().as_secs_f64(),
     });
-
-    let rows: Vec<&PredictSummary> = predicted.iter().collect();
-    let table = table::table(&rows);
+    let rows: Vec<&MethodResult> = methods.iter().collect();
+    let converged = rows.iter().all(|m| m.converged);
     let mut report = format!("# Run `{}`\n\n", scenario.name);
     report.push_str(&format!(
-        "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames (every {}th), {} epoch(s); {} evaluation frames (every {}th).\n\n",
-        frames, frames as f64 / sim_s.max(1e-9), opt.segmenter, train_frames.len(), opt.train_stride, opt.epochs, eval_frames.len(), opt.eval_stride
+        "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames \
+         (every {}th; {} more held out for validation), up to {steps} steps of 8 per network, {seeds} seeds per \
+         method; {} evaluation frames (every {}th) of the `{}` evaluation sequences.\n\n",
+        frames,
+        frames as f64 / sim_s.max(1e-9),
+        opt.segmenter,
+        p.train_frames.len(),
+        opt.train_stride(),
+        p.validation_frames.len(),
+        p.eval_frames.len(),
+        opt.eval_stride(),
+        scenario.spec.split.eval_world.name(),
     ));
-    report.push_str(
-        "## Table I: BEV terrain classification (%), against pseudo truth (the paper's protocol) and exact truth\n\n",
-    );
-    report.push_str(&table);
-    report.push_str("\nAcc = overall accuracy (sum TP / sum (TP + FP)); mean prec. = what BEVNet's code calls acc; n/a = class absent from truth and prediction.\n\n");
-    report.push_str("## Pseudo-label audit\n\n| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) |\n|---|---|---|---|---|---|\n");
-    for a in audit {
-        let r = &a.audit;
-        report.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} |\n",
-            a.sequence,
-            pct(r.accuracy_vs_exact_aggregated),
-            pct(r.mean_iou_vs_exact_aggregated),
-            pct(r.accuracy_vs_world),
-            pct(r.mean_iou_vs_world),
-            r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}"))
-        ));
-    }
+    report.push_str(&results_section(&rows));
+    report.push_str("\n## Pseudo-label audit\n\n");
+    report.push_str(&audit_table(audit));
     report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
     for l in &p.sim_latency {
         report.push_str(&format!(
@@ -181,12 +206,14 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
             l.stage, l.median_ms, l.p99_ms
         ));
     }
-    for p in &predicted {
-        for l in &p.latency {
-            report.push_str(&format!(
-                "| {} | {} | {:.1} | {:.1} |\n",
-                p.method, l.stage, l.median_ms, l.p99_ms
-            ));
+    for m in &methods {
+        if let Some(first) = m.seeds.first() {
+            for l in &first.predict.latency {
+                report.push_str(&format!(
+                    "| {} | {} | {:.1} | {:.1} |\n",
+                    m.method, l.stage, l.median_ms, l.p99_ms
+                ));
+            }
         }
     }
     report.push_str("\n## Stages\n\n");
@@ -197,10 +224,12 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     png::write_atomic(&out.join("report.md"), &report)?;
     let metrics = RunMetrics {
         scenario: &scenario.name,
+        options: opt,
+        steps,
         simulation_frames_per_s: frames as f64 / sim_s.max(1e-9),
         pseudo_label_audit: audit,
-        training: trained.iter().collect(),
         methods: rows.clone(),
+        converged,
         stages: stages.clone(),
     };
     png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;
@@ -208,6 +237,87 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     println!("run folder: {}", out.display());
     Ok(RunResult {
         audit: p.audit,
-        methods: predicted,
+        methods,
+        converged,
     })
+}
+
+/// Table I with its conventions, the comparison of the first two methods, the protocol bias,
+/// the training; or, when a network did not converge, the statement that it is no measurement.
+pub fn results_section(rows: &[&MethodResult]) -> String {
+    let mut s = String::from("## Table I: BEV terrain classification (%), mean ± std over seeds\n\n");
+    if let Some(line) = not_converged(rows) {
+        s.push_str(&line);
+        s.push_str("\n\n");
+    }
+    s.push_str(&table::table(rows));
+    s.push_str(
+        "\nRows: `pseudo` = the pseudo truth on the observed cells (pseudo-label and world truth known: the \
+         paper's protocol); `exact, observed cells` = the exact world truth on the same cells (the headline exact \
+         row); `exact, unobserved cells` = the exact world truth where no pseudo-label is (scene completion); \
+         `exact aggregated` = the paper's aggregation fed with exact point labels. Acc = overall accuracy \
+         (sum TP / sum (TP + FP)); mIoU over the classes present in truth or prediction (the headline); mIoU \
+         (10 classes) counts absent classes as 0, as semantic-kitti-api does. Per-class IoU are means over seeds; \
+         n/a = class absent. Confusion matrices of every row and seed are in `metrics.json`, every prediction \
+         in `predictions/METHOD/seed-S/SEQUENCE.safetensors`.\n\n",
+    );
+    if rows.len() >= 2 {
+        s.push_str("Comparison (a lead only beyond both standard deviations):\n\n");
+        s.push_str(&table::comparison(rows[0], rows[1]));
+        s.push('\n');
+    }
+    s.push_str("Protocol bias (mIoU against pseudo truth minus against exact truth, same cells):");
+    for m in rows {
+        s.push_str(&format!(" {} {};", m.method, pct_stat(&m.protocol_bias)));
+    }
+    s.push_str(
+        "\n\nTraining (per seed: steps taken, best validation step, whether the validation loss flattened):\n\n",
+    );
+    for m in rows {
+        for r in &m.seeds {
+            let rep = &r.train.report;
+            s.push_str(&format!(
+                "- {} seed {}: {} steps ({} frames, {:.1} frames/s), best at {}, {}; [loss curve](models/{}/seed-{}/loss.png)\n",
+                m.method,
+                r.seed,
+                rep.steps,
+                rep.frames_seen,
+                rep.frames_per_s,
+                rep.best_step.map_or("n/a".into(), |b| b.to_string()),
+                if rep.plateaued { "flattened" } else { "still falling" },
+                m.method,
+                r.seed
+            ));
+        }
+    }
+    s
+}
+
+/// The pseudo-label audit, one row per sequence.
+pub fn audit_table(audit: &[SequenceAudit]) -> String {
+    let mut s = String::from(
+        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns the height crop drops: mean | max |\n|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for a in audit {
+        let (r, v) = (&a.audit, &a.visible_only);
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            a.sequence,
+            pct(r.accuracy_vs_exact_aggregated),
+            pct(r.mean_iou_vs_exact_aggregated),
+            pct(r.accuracy_vs_world),
+            pct(r.mean_iou_vs_world),
+            r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
+            pct(v.accuracy_vs_world),
+            pct(v.mean_iou_vs_world),
+            pct(Some(a.height_crop.mean_share_dropped)),
+            pct(Some(a.height_crop.max_share_dropped)),
+        ));
+    }
+    s.push_str(
+        "\nThe paper's projection labels every point that projects into the image, occluded ones with the \
+         occluder's class; `unoccluded points only` keeps the points the depth image shows (only a simulator can): \
+         the difference is what occlusion costs. The height crop is the paper's z in (-3, 5) m in the LiDAR frame.\n",
+    );
+    s
 }

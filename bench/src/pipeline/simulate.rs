@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use sim::drive::{Drive, Route, routes};
 use sim::record::mcap::Recorder;
+use sim::scenario::EvalWorld;
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
 
@@ -48,8 +49,23 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     let start = Instant::now();
     eprintln!("generating world of scenario '{}'...", scenario.name);
     let world = World::generate(&spec.world);
+    // The evaluation sequences' own world, unless they drive the training world reversed.
+    let eval_world = match spec.split.eval_world {
+        EvalWorld::Unseen => {
+            eprintln!(
+                "generating the unseen evaluation world (seed {})...",
+                spec.eval_world_spec().seed
+            );
+            Some(World::generate(&spec.eval_world_spec()))
+        }
+        EvalWorld::Reversed => None,
+    };
     let world_s = start.elapsed().as_secs_f64();
     let mut sim = Simulator::new(&world, spec)?;
+    let mut eval_sim = match &eval_world {
+        Some(w) => Some(Simulator::new(w, spec)?),
+        None => None,
+    };
     let plan = plan(spec.split.train_sequences, spec.split.eval_sequences);
     let total = plan.len() * spec.drive.frames as usize;
     let bar = ProgressBar::new(total as u64);
@@ -63,9 +79,13 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     let mut times = StageTimes::default();
     for (seq_index, s) in plan.iter().enumerate() {
         bar.set_message(s.name.clone());
-        let drive = sim.drive(s.route, seq_index as u64);
+        let simulator = match (s.role, eval_sim.as_mut()) {
+            ("eval", Some(e)) => e,
+            _ => &mut sim,
+        };
+        let drive = simulator.drive(s.route, seq_index as u64);
         let path = seq_dir.join(format!("{}.mcap", s.name));
-        let frames = record(&mut sim, &drive, seq_index as u64, &path, rellis, &bar, &mut times)?;
+        let frames = record(simulator, &drive, seq_index as u64, &path, rellis, &bar, &mut times)?;
         if rellis {
             sim::record::rellis::export(&out.join("rellis").join(&s.name), &frames)?;
         }

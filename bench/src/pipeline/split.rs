@@ -19,6 +19,8 @@ pub struct SplitFrame {
     pub index: usize,
     pub sample: TrainSample,
     pub exact: Option<Vec<u8>>,
+    /// The exact aggregated truth (the pseudo-label aggregation with exact point labels).
+    pub exact_aggregated: Option<Vec<u8>>,
     /// Time of the segmenter's image features for this frame, milliseconds.
     pub features_ms: f64,
 }
@@ -53,6 +55,12 @@ pub fn load_split(
             label_path.display()
         );
         grid = Some(g);
+        // The exact aggregated truth, written beside the pseudo-labels for simulated recordings.
+        let exact_path = labels.join(&name).join("exact.safetensors");
+        let exact_aggregated = match exact_path.exists() {
+            true => Some(ufo::pseudo::labels::load(&exact_path)?.1),
+            false => None,
+        };
         let frames = sim::record::mcap::read(&file)?;
         anyhow::ensure!(
             frames.len() == pseudo.len(),
@@ -78,6 +86,10 @@ pub fn load_split(
                     uncertainty: p.uncertainty.clone(),
                 },
                 exact: f.bev_truth.as_ref().map(|t| t.labels.clone()),
+                exact_aggregated: exact_aggregated
+                    .as_ref()
+                    .and_then(|e| e.get(k))
+                    .map(|e| e.labels.clone()),
                 features_ms,
             });
             b.inc(1);

@@ -14,7 +14,7 @@ use ufo::train::{TrainConfig, TrainReport, TrainSample, train};
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::pipeline::split::SplitFrame;
 use crate::progress::bar;
-use crate::report::png;
+use crate::report::{plot, png};
 
 /// The pipeline preset whose grid this is.
 pub fn preset_of(grid: &BevGrid) -> Result<PipelinePreset> {
@@ -42,13 +42,28 @@ pub struct TrainSummary {
 pub struct TrainOptions {
     pub variant: Variant,
     pub uncertainty_weighted: bool,
-    pub epochs: Option<usize>,
+    /// Optimiser steps (batch 8; the paper preset: the paper's 30 epochs when `None`).
+    pub steps: Option<usize>,
+    pub seed: u64,
 }
 
-/// Trains on the `train_*` recordings and writes `model.safetensors`, `config.json`,
-/// `train.json` and `checkpoint/` (resumable) into `out`.
+/// The training configuration of a preset for `frames` training frames.
+pub fn train_config(preset: PipelinePreset, frames: usize, opt: &TrainOptions) -> TrainConfig {
+    let mut cfg = match (preset, opt.steps) {
+        (PipelinePreset::Paper, None) => TrainConfig::paper(frames),
+        (_, steps) => TrainConfig::fast(steps.unwrap_or_else(|| (12 * frames.div_ceil(8)).clamp(150, 1500))),
+    };
+    cfg.uncertainty_weighted = opt.uncertainty_weighted;
+    cfg.seed = opt.seed;
+    cfg
+}
+
+/// Trains on `frames`, validating on `validation` (held-out frames of the training sequences),
+/// and writes `model.safetensors`, `config.json`, `train.json`, `loss.png` and `checkpoint/`
+/// (resumable) into `out`.
 pub fn train_on(
     frames: &[SplitFrame],
+    validation: &[SplitFrame],
     grid: &BevGrid,
     seg: &ImageSegmenter,
     out: &Path,
@@ -57,37 +72,48 @@ pub fn train_on(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let preset = preset_of(grid)?;
     let net = NetConfig::preset(preset, seg.feature_channels(), opt.variant);
-    let mut cfg = match preset {
-        PipelinePreset::Paper => TrainConfig::paper(),
-        PipelinePreset::Lean => TrainConfig::lean(),
-        PipelinePreset::Ci => TrainConfig::ci(),
-    };
-    cfg.uncertainty_weighted = opt.uncertainty_weighted;
-    if let Some(e) = opt.epochs {
-        cfg.epochs = e;
-    }
+    let cfg = train_config(preset, frames.len(), opt);
     let samples: Vec<TrainSample> = frames.iter().map(|f| f.sample.clone()).collect();
-    let total = cfg.epochs * cfg.steps_per_epoch(samples.len());
+    let held_out: Vec<TrainSample> = validation.iter().map(|f| f.sample.clone()).collect();
     let label = format!(
-        "{}{}",
+        "{}{} seed {}",
         opt.variant.name(),
-        if opt.uncertainty_weighted { "" } else { " (plain)" }
+        if opt.uncertainty_weighted { "" } else { " (plain)" },
+        opt.seed
     );
-    let b = bar(total, "train");
+    let b = bar(cfg.steps, "train");
     b.set_prefix(label.clone());
     eprintln!(
-        "training {label} ({} preset) on {} frames: {total} steps of {}",
+        "training {label} ({} preset) on {} frames ({} held out): up to {} steps of {} ({:.1} epochs)",
         net.preset,
         samples.len(),
-        cfg.batch
+        held_out.len(),
+        cfg.steps,
+        cfg.batch,
+        cfg.epochs(samples.len())
     );
-    let (model, report) = train(&net, &cfg, &samples, Some(&out.join("checkpoint")), None, &mut |s| {
-        b.set_position(s.step as u64);
-        b.set_message(format!("loss {:.3}, {:.1} frames/s", s.loss, s.frames_per_s));
-    })?;
+    let (model, report) = train(
+        &net,
+        &cfg,
+        &samples,
+        &held_out,
+        Some(&out.join("checkpoint")),
+        None,
+        &mut |s| {
+            b.set_position(s.step as u64);
+            let val = s
+                .validation_loss
+                .map_or(String::new(), |v| format!(", validation {v:.3}"));
+            b.set_message(format!(
+                "loss {:.3}{val}, lr {:.1e}, {:.1} frames/s",
+                s.loss, s.learning_rate, s.frames_per_s
+            ));
+        },
+    )?;
     b.finish_and_clear();
     ufo::train::save_weights(&model, &out.join("model.safetensors"))?;
     png::write_atomic(&out.join("config.json"), &serde_json::to_string_pretty(&net)?)?;
+    png::save_atomic(&loss_plot(&label, &report), &out.join("loss.png"))?;
     let summary = TrainSummary {
         variant: opt.variant,
         uncertainty_weighted: opt.uncertainty_weighted,
@@ -98,6 +124,46 @@ pub fn train_on(
     };
     png::write_atomic(&out.join("train.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
+}
+
+/// The training loss (mean of every 10 steps) and the validation loss against the step.
+pub fn loss_plot(label: &str, r: &TrainReport) -> image::RgbImage {
+    let smoothed: Vec<(f64, f64)> = r
+        .losses
+        .chunks(10)
+        .enumerate()
+        .map(|(k, c)| {
+            (
+                (k * 10 + c.len()) as f64,
+                c.iter().map(|&v| v as f64).sum::<f64>() / c.len() as f64,
+            )
+        })
+        .collect();
+    let val: Vec<(f64, f64)> = r.validation.iter().map(|v| (v.step as f64, v.loss as f64)).collect();
+    let title = format!(
+        "{label}: loss (Eq. 5){}",
+        if r.plateaued {
+            ", validation flattened"
+        } else {
+            ", validation still falling"
+        }
+    );
+    plot::curves(
+        &title,
+        "steps",
+        &[
+            plot::Series {
+                name: "training (mean of 10 steps)".into(),
+                colour: [31, 119, 180],
+                points: smoothed,
+            },
+            plot::Series {
+                name: "validation (held-out frames)".into(),
+                colour: [214, 39, 40],
+                points: val,
+            },
+        ],
+    )
 }
 
 /// Checks that a model reads what the labels and the segmenter give: the same BEV grid and the

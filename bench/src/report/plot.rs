@@ -134,3 +134,83 @@ pub fn plot(title: &str, xs: &[String], lines: &[Line]) -> RgbImage {
     }
     img
 }
+
+/// A series of (x, y) points of a [`curves`] chart.
+#[derive(Clone, Debug)]
+pub struct Series {
+    pub name: String,
+    pub colour: [u8; 3],
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Curves over a shared x axis with y scaled to the data (loss curves): axes labelled at
+/// their ends, a legend underneath.
+pub fn curves(title: &str, x_label: &str, series: &[Series]) -> RgbImage {
+    let (w, h, left, top, plot_w, plot_h) = (640u32, 380u32, 60u32, 30u32, 540u32, 260u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    png::draw_text(&mut img, 10, 8, title, 1, [0, 0, 0]);
+    let pts = series
+        .iter()
+        .flat_map(|s| s.points.iter())
+        .filter(|p| p.0.is_finite() && p.1.is_finite());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for &(x, y) in pts {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    if !x0.is_finite() {
+        return img;
+    }
+    if x1 <= x0 {
+        x1 = x0 + 1.0;
+    }
+    if y1 <= y0 {
+        y1 = y0 + 1.0;
+    }
+    let y0 = y0.min(0.0).max(y0 - 0.05 * (y1 - y0));
+    let grey = Rgb([210, 210, 210]);
+    for k in 0..=4 {
+        let y = top + plot_h - k * plot_h / 4;
+        for x in left..left + plot_w {
+            img.put_pixel(x, y, grey);
+        }
+        let v = y0 + (y1 - y0) * k as f64 / 4.0;
+        png::draw_text(&mut img, 6, y.saturating_sub(4), &format!("{v:.2}"), 1, [0, 0, 0]);
+    }
+    png::draw_text(&mut img, left, top + plot_h + 6, &format!("{x0:.0}"), 1, [0, 0, 0]);
+    let right = format!("{x1:.0} {x_label}");
+    png::draw_text(
+        &mut img,
+        left + plot_w - 8 * right.len() as u32,
+        top + plot_h + 6,
+        &right,
+        1,
+        [0, 0, 0],
+    );
+    let px = |x: f64| left + ((x - x0) / (x1 - x0) * (plot_w - 1) as f64) as u32;
+    let py = |y: f64| top + plot_h - ((y - y0) / (y1 - y0)).clamp(0.0, 1.0).mul_add(plot_h as f64, 0.0) as u32;
+    for (si, s) in series.iter().enumerate() {
+        let c = Rgb(s.colour);
+        for seg in s.points.windows(2) {
+            let (a, b) = ((px(seg[0].0), py(seg[0].1)), (px(seg[1].0), py(seg[1].1)));
+            let steps = (b.0 as i64 - a.0 as i64)
+                .abs()
+                .max((b.1 as i64 - a.1 as i64).abs())
+                .max(1);
+            for k in 0..=steps {
+                let x = a.0 as f64 + (b.0 as f64 - a.0 as f64) * k as f64 / steps as f64;
+                let y = a.1 as f64 + (b.1 as f64 - a.1 as f64) * k as f64 / steps as f64;
+                img.put_pixel((x as u32).min(w - 1), (y as u32).min(h - 1), c);
+            }
+        }
+        if s.points.len() == 1 {
+            let (x, y) = (px(s.points[0].0), py(s.points[0].1));
+            img.put_pixel(x.min(w - 1), y.min(h - 1), c);
+        }
+        let ly = top + plot_h + 22 + si as u32 * 14;
+        for x in left..left + 20 {
+            img.put_pixel(x, ly + 3, c);
+        }
+        png::draw_text(&mut img, left + 26, ly, &s.name, 1, [0, 0, 0]);
+    }
+    img
+}

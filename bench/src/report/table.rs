@@ -4,6 +4,7 @@
 use serde::Serialize;
 use sim::Class;
 
+use crate::pipeline::methods::{Lead, MethodResult, RowStats, Stat};
 use crate::pipeline::predict::PredictSummary;
 
 /// Median and 99th percentile of a stage, milliseconds.
@@ -35,29 +36,110 @@ pub fn pct(v: Option<f64>) -> String {
     v.map_or("n/a".into(), |v| format!("{:.1}", 100.0 * v))
 }
 
-/// The paper's Table I layout, one row per method and truth.
-pub fn table(rows: &[&PredictSummary]) -> String {
-    let mut s = String::from("| method | truth | Acc | mIoU | mean prec. |");
+/// A statistic over seeds as `mean ± std` in percent (`n/a` without values).
+pub fn pct_stat(s: &Stat) -> String {
+    match (s.mean, s.std) {
+        (Some(m), Some(d)) => format!("{:.1} ± {:.1}", 100.0 * m, 100.0 * d),
+        (Some(m), None) => format!("{:.1}", 100.0 * m),
+        _ => "n/a".into(),
+    }
+}
+
+/// The truths of Table I, in row order, with their labels.
+pub fn truths(m: &MethodResult) -> Vec<(&'static str, &RowStats)> {
+    let mut rows = vec![
+        ("pseudo", &m.pseudo),
+        ("exact, observed cells", &m.exact_observed),
+        ("exact, unobserved cells", &m.exact_unobserved),
+    ];
+    if let Some(a) = &m.exact_aggregated {
+        rows.push(("exact aggregated", a));
+    }
+    rows
+}
+
+/// The paper's Table I layout: one row per method and truth, mean ± std over seeds.
+pub fn table(methods: &[&MethodResult]) -> String {
+    let mut s = String::from("| method | truth | Acc | mIoU | mIoU (10 classes) |");
     for c in Class::ALL {
         s.push_str(&format!(" {} |", c.name()));
     }
     s.push_str("\n|---|---|---|---|---|");
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
-    for r in rows {
-        for (truth, score) in [("pseudo", &r.against_pseudo), ("exact", &r.against_exact)] {
+    for m in methods {
+        for (truth, r) in truths(m) {
             s.push_str(&format!(
                 "| {} | {truth} | {} | {} | {} |",
-                r.method,
-                pct(score.accuracy),
-                pct(score.mean_iou),
-                pct(score.mean_precision)
+                m.method,
+                pct_stat(&r.accuracy),
+                pct_stat(&r.mean_iou),
+                pct_stat(&r.mean_iou_all_classes)
             ));
-            for v in &score.iou {
-                s.push_str(&format!(" {} |", pct(*v)));
+            for v in &r.iou {
+                s.push_str(&format!(" {} |", pct(v.mean)));
             }
             s.push('\n');
         }
+    }
+    s
+}
+
+/// Table I of one seed's prediction (what `predict` prints).
+pub fn table_one(p: &PredictSummary) -> String {
+    let mut s = String::from("| truth | Acc | mIoU | mIoU (10 classes) | cells |");
+    for c in Class::ALL {
+        s.push_str(&format!(" {} |", c.name()));
+    }
+    s.push_str("\n|---|---|---|---|---|");
+    s.push_str(&"---|".repeat(Class::ALL.len()));
+    s.push('\n');
+    let sc = &p.scores;
+    let mut rows = vec![
+        ("pseudo", &sc.pseudo),
+        ("exact, observed cells", &sc.exact_observed),
+        ("exact, unobserved cells", &sc.exact_unobserved),
+    ];
+    if let Some(a) = &sc.exact_aggregated {
+        rows.push(("exact aggregated", a));
+    }
+    for (truth, score) in rows {
+        s.push_str(&format!(
+            "| {truth} | {} | {} | {} | {} |",
+            pct(score.accuracy),
+            pct(score.mean_iou),
+            pct(score.mean_iou_all_classes),
+            score.cells
+        ));
+        for v in &score.iou {
+            s.push_str(&format!(" {} |", pct(*v)));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// How two methods compare on each truth's mIoU: a lead only beyond both spreads.
+pub fn comparison(a: &MethodResult, b: &MethodResult) -> String {
+    let mut s = String::new();
+    for ((truth, ra), (_, rb)) in truths(a).into_iter().zip(truths(b)) {
+        let (ma, mb) = (&ra.mean_iou, &rb.mean_iou);
+        let diff = match (ma.mean, mb.mean) {
+            (Some(x), Some(y)) => format!("{:+.1}", 100.0 * (x - y)),
+            _ => "n/a".into(),
+        };
+        let verdict = match Lead::of(ma, mb) {
+            Lead::Leads => format!("{} leads", a.method),
+            Lead::Trails => format!("{} leads", b.method),
+            Lead::Within => "no lead (within the spread)".into(),
+        };
+        s.push_str(&format!(
+            "- {truth}: {} {} vs {} {}: {diff} mIoU, {verdict}\n",
+            a.method,
+            pct_stat(ma),
+            b.method,
+            pct_stat(mb)
+        ));
     }
     s
 }

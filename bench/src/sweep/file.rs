@@ -53,7 +53,8 @@ pub struct Gates {
     pub ufo_at_least_lidar_only: bool,
 }
 
-/// One method's scores in a cell.
+/// One method's scores in a cell: means over its seeds (exact = the exact world truth on the
+/// observed cells), and the spreads of the mIoU.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MethodScores {
     pub method: String,
@@ -61,6 +62,8 @@ pub struct MethodScores {
     pub accuracy_pseudo: Option<f64>,
     pub mean_iou_exact: Option<f64>,
     pub accuracy_exact: Option<f64>,
+    pub mean_iou_pseudo_std: Option<f64>,
+    pub mean_iou_exact_std: Option<f64>,
 }
 
 /// What a finished cell keeps (`cells/ID/cell.json`).
@@ -70,6 +73,8 @@ pub struct Cell {
     /// The cell's value on each axis, as text.
     pub values: Vec<String>,
     pub methods: Vec<MethodScores>,
+    /// Every network's validation loss flattened.
+    pub converged: bool,
     /// Pseudo-label accuracy and mIoU against the exact world truth, eval sequences.
     pub pseudo_accuracy: Option<f64>,
     pub pseudo_miou: Option<f64>,

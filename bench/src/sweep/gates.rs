@@ -30,6 +30,7 @@ pub fn failures(g: &Gates, cells: &[Cell]) -> Vec<String> {
                 pct(Some(floor))
             ));
         }
+        // Means over seeds.
         if g.ufo_at_least_lidar_only {
             let lidar = c.method("lidar_only").and_then(|m| m.mean_iou_pseudo);
             if !matches!((ufo, lidar), (Some(u), Some(l)) if u >= l) {
@@ -68,11 +69,14 @@ mod tests {
             accuracy_pseudo: None,
             mean_iou_exact: None,
             accuracy_exact: None,
+            mean_iou_pseudo_std: None,
+            mean_iou_exact_std: None,
         };
         Cell {
             id: id.into(),
             values: Vec::new(),
             methods: vec![m("ufo", ufo), m("lidar_only", lidar)],
+            converged: true,
             pseudo_accuracy: pseudo,
             pseudo_miou: None,
         }

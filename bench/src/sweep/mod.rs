@@ -96,12 +96,15 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
             .iter()
             .map(|m| MethodScores {
                 method: m.method.clone(),
-                mean_iou_pseudo: m.against_pseudo.mean_iou,
-                accuracy_pseudo: m.against_pseudo.accuracy,
-                mean_iou_exact: m.against_exact.mean_iou,
-                accuracy_exact: m.against_exact.accuracy,
+                mean_iou_pseudo: m.pseudo.mean_iou.mean,
+                accuracy_pseudo: m.pseudo.accuracy.mean,
+                mean_iou_exact: m.exact_observed.mean_iou.mean,
+                accuracy_exact: m.exact_observed.accuracy.mean,
+                mean_iou_pseudo_std: m.pseudo.mean_iou.std,
+                mean_iou_exact_std: m.exact_observed.mean_iou.std,
             })
             .collect(),
+        converged: r.converged,
         pseudo_accuracy: mean(&|a| a.audit.accuracy_vs_world),
         pseudo_miou: mean(&|a| a.audit.mean_iou_vs_world),
     };

@@ -378,8 +378,14 @@ pub fn read_bytes(bytes: &[u8], file: &str) -> Result<Vec<Frame>, RecordError> {
         file: file.into(),
         message,
     };
-    let stream = mcap::MessageStream::new_with_options(bytes, mcap::read::Options::ValidateChunkCrcs.into())
-        .map_err(mcap_err)?;
+    // A record's length comes from the file: a corrupt one must be an error, not an
+    // allocation of exabytes (mcap's `MessageStream` sets no limit inside chunks). A record
+    // (after decompression) may exceed the file's size, not by 16 times nor by gigabytes.
+    let limit = bytes.len().saturating_mul(16).clamp(64 << 20, 2 << 30);
+    let options = mcap::sans_io::LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(limit);
+    let stream = mcap::io::MessageReader::new_with_options(std::io::Cursor::new(bytes), options);
     let mut frames: BTreeMap<u64, PartialFrame> = BTreeMap::new();
     for m in stream {
         let m = m.map_err(mcap_err)?;

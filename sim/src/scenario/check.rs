@@ -211,6 +211,13 @@ impl Checker<'_> {
             ),
             DrivePath::RoadLoop => {}
         }
+        if s.split.eval_world == EvalWorld::Unseen && s.split.eval_world_seed == Some(w.seed) {
+            self.fail(
+                "split.eval_world_seed",
+                w.seed,
+                "is the training world's seed: the evaluation world would not be unseen",
+            );
+        }
         // Overrides of a LiDAR preset keep the ring order: ring 0 is the top beam.
         let l = &s.sensors.lidar;
         let (_, _, top, bottom) = l.preset.geometry();

@@ -470,15 +470,40 @@ impl Default for CameraSpec {
     }
 }
 
-/// Sequences: as in the paper, several training sequences and a distinct evaluation one.
+/// Where the evaluation sequences are driven.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EvalWorld {
+    /// A world generated from the same scenario with another seed (`split.eval_world_seed`):
+    /// terrain, roads, objects and actors never seen in training.
+    Unseen,
+    /// The training world, the loop driven the other way round from other start points.
+    Reversed,
+}
+
+impl EvalWorld {
+    pub fn name(self) -> &'static str {
+        match self {
+            EvalWorld::Unseen => "unseen world",
+            EvalWorld::Reversed => "reversed loop of the training world",
+        }
+    }
+}
+
+/// Sequences: as in the paper, several training sequences and distinct evaluation ones.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SplitSpec {
     /// Training sequences, in [1, 64]. Default: 4.
     pub train_sequences: u32,
-    /// Evaluation sequences, in [1, 16]. They drive the loop the other way round, from
-    /// their own start points, so their trajectories differ from every training one. Default: 1.
+    /// Evaluation sequences, in [1, 16]. They drive their loop the other way round, from their
+    /// own start points. Default: 1.
     pub eval_sequences: u32,
+    /// Where the evaluation sequences drive: `unseen` (another world) or `reversed` (the
+    /// training world). Default: unseen.
+    pub eval_world: EvalWorld,
+    /// Seed of the unseen evaluation world. Default: `world.seed + 1`.
+    pub eval_world_seed: Option<u64>,
 }
 
 impl Default for SplitSpec {
@@ -486,6 +511,21 @@ impl Default for SplitSpec {
         Self {
             train_sequences: 4,
             eval_sequences: 1,
+            eval_world: EvalWorld::Unseen,
+            eval_world_seed: None,
+        }
+    }
+}
+
+impl ScenarioSpec {
+    /// The world the evaluation sequences drive in.
+    pub fn eval_world_spec(&self) -> WorldSpec {
+        match self.split.eval_world {
+            EvalWorld::Reversed => self.world.clone(),
+            EvalWorld::Unseen => WorldSpec {
+                seed: self.split.eval_world_seed.unwrap_or(self.world.seed.wrapping_add(1)),
+                ..self.world.clone()
+            },
         }
     }
 }

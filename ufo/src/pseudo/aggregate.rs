@@ -3,8 +3,9 @@
 //! segmentation (Eq. 1, I = K T P), moved into frame t with the SLAM poses, rasterised into the
 //! BEV grid by x, y; class scores c = mean of one-hot votes (Eq. 2), label = argmax (Eq. 3),
 //! uncertainty = normalised entropy with eps = 1e-6 (Eq. 4); cells with no point are unknown.
-//! Dynamic-class points only come from the reference scan and the scans next to it, with a
-//! higher weight.
+//! Dynamic-class points only come from the reference scan and the scans next to it, and weigh
+//! more in the argmax (the paper: "given higher weight during the argmax operation"); the
+//! class scores and the entropy count every vote once.
 //!
 //! Efficiency: each frame's points are projected and labelled once, and kept in world
 //! coordinates (a per-sequence labelled map); a reference frame then only transforms and bins
@@ -25,19 +26,22 @@ pub struct PseudoConfig {
     /// Dynamic-class votes come from frames within this many of the reference. Paper: the
     /// reference scan and the scans around it (1: three scans).
     pub dynamic_half_window: usize,
-    /// Weight of a dynamic-class vote relative to a static one (votes are counted in u16).
+    /// Weight of the dynamic class's votes in the argmax (Eq. 3) only; the scores (Eq. 2) and
+    /// the entropy (Eq. 4) count every vote once.
     pub dynamic_weight: u16,
     /// The BEV grid (LiDAR frame of the reference).
     pub grid: BevGrid,
     /// Height crop in the reference LiDAR frame, metres. Paper: (-3, 5).
     pub z_range_m: (f32, f32),
     /// A point counts as seen by the camera when the depth image agrees within this share of
-    /// its depth (plus 5 cm); `None` keeps every point that projects into the image.
+    /// its depth (plus 5 cm); `None` keeps every point that projects into the image, as the
+    /// paper does (a real camera gives no depth image).
     pub visibility_tolerance: Option<f32>,
 }
 
 impl PseudoConfig {
-    /// The paper's windows on a grid.
+    /// The paper's: windows of 50 and 100 frames, the height crop (-3, 5) m, every point that
+    /// projects into the image labelled (occluded ones too).
     pub fn paper(grid: BevGrid) -> PseudoConfig {
         PseudoConfig {
             past: 50,
@@ -46,7 +50,16 @@ impl PseudoConfig {
             dynamic_weight: 3,
             grid,
             z_range_m: (-3.0, 5.0),
+            visibility_tolerance: None,
+        }
+    }
+
+    /// The paper's, but only points the depth image shows unoccluded are labelled: what only
+    /// a simulator can do; the audit's difference between the two is the cost of occlusion.
+    pub fn with_visibility_filter(self) -> PseudoConfig {
+        PseudoConfig {
             visibility_tolerance: Some(0.05),
+            ..self
         }
     }
 }
@@ -139,14 +152,23 @@ pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], 
             }
             let cell = r as usize * g.cols() + col as usize;
             let slot = &mut scores[cell * k + c as usize];
-            *slot = slot.saturating_add(if c == dynamic { cfg.dynamic_weight } else { 1 });
+            *slot = slot.saturating_add(1);
         }
     }
-    finish(&scores, cells)
+    finish(&scores, cells, cfg.dynamic_weight)
 }
 
-/// Votes to labels and uncertainties (Eq. 2-4).
-fn finish(scores: &[u16], cells: usize) -> PseudoLabels {
+/// Votes to labels and uncertainties (Eq. 2-4); the dynamic class's votes count
+/// `dynamic_weight` times in the argmax only.
+fn finish(scores: &[u16], cells: usize, dynamic_weight: u16) -> PseudoLabels {
+    let dynamic = Class::Dynamic.index() as usize;
+    let weighted = |s: &[u16], c: usize| {
+        if c == dynamic {
+            s[c] as u32 * dynamic_weight as u32
+        } else {
+            s[c] as u32
+        }
+    };
     let k = Class::COUNT;
     let log_k = (k as f32).ln();
     let mut labels = vec![UNKNOWN_LABEL; cells];
@@ -160,7 +182,7 @@ fn finish(scores: &[u16], cells: usize) -> PseudoLabels {
         }
         let mut best = 0;
         for c in 1..k {
-            if s[c] > s[best] {
+            if weighted(s, c) > weighted(s, best) {
                 best = c;
             }
         }

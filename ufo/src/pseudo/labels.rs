@@ -49,6 +49,34 @@ pub fn encode(grid: &BevGrid, frames: &[PseudoLabels]) -> Vec<u8> {
     safetensors::serialize(views, Some(meta)).expect("serialize pseudo-labels")
 }
 
+/// Encodes per-frame class maps (predictions): `classes` u8 `[frames, rows, cols]` and
+/// `frame` u32 `[frames]` (the frames' indices in their sequence), the grid in the metadata.
+pub fn encode_classes(grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Vec<u8> {
+    assert_eq!(frames.len(), classes.len());
+    let data: Vec<u8> = classes.iter().flat_map(|c| c.iter().copied()).collect();
+    let index: Vec<u8> = frames.iter().flat_map(|f| f.to_le_bytes()).collect();
+    let views = [
+        (
+            "classes",
+            TensorView::new(Dtype::U8, vec![classes.len(), grid.rows(), grid.cols()], &data).expect("classes view"),
+        ),
+        (
+            "frame",
+            TensorView::new(Dtype::U32, vec![frames.len()], &index).expect("frame view"),
+        ),
+    ];
+    let meta = HashMap::from([("grid".to_string(), serde_json::to_string(grid).expect("grid json"))]);
+    safetensors::serialize(views, Some(meta)).expect("serialize class maps")
+}
+
+/// Writes the class maps of [`encode_classes`] atomically.
+pub fn save_classes(path: &Path, grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Result<(), LabelsError> {
+    sim::fs::write_atomic(path, &encode_classes(grid, frames, classes)).map_err(|source| LabelsError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
 /// Writes the file atomically.
 pub fn save(path: &Path, grid: &BevGrid, frames: &[PseudoLabels]) -> Result<(), LabelsError> {
     sim::fs::write_atomic(path, &encode(grid, frames)).map_err(|source| LabelsError::Io {

@@ -1,6 +1,7 @@
 //! The layers the networks are built of, on the engine's ops: the parameters live in burn's
 //! own modules (`Conv2d`, `BatchNorm`), so checkpoints keep their names and shapes.
 
+use std::cell::Cell;
 use std::sync::{Arc, Mutex};
 
 use burn::backend::Dispatch;
@@ -93,13 +94,35 @@ fn norm_spec(bn: &BatchNorm, training: bool, relu: bool) -> Arc<NormSpec> {
     })
 }
 
-/// The running statistics' update after a training forward, exactly as burn's `BatchNorm`.
+thread_local! {
+    static MOMENTUM: Cell<Option<f64>> = const { Cell::new(None) };
+}
+
+/// Runs `f` with every BatchNorm's momentum at least `momentum` for the running-statistics
+/// update of the training forwards `f` makes on this thread.
+///
+/// The training loop passes `1 / (t + 1)` at step `t`: a cumulative average over the first
+/// `1 / momentum` steps, then burn's exponential one. With the plain exponential average
+/// from the initial (0, 1) the running statistics trail by `ln(ratio) / ln(1 / 0.9)` steps
+/// where the true variance is `ratio` away from 1: tens of steps in this network, during which
+/// inference (and so the validation loss) is far worse than training.
+pub fn with_momentum_at_least<T>(momentum: f64, f: impl FnOnce() -> T) -> T {
+    let before = MOMENTUM.with(|m| m.replace(Some(momentum.clamp(0.0, 1.0))));
+    let out = f();
+    MOMENTUM.with(|m| m.set(before));
+    out
+}
+
+/// The running statistics' update after a training forward, as burn's `BatchNorm` (with the
+/// momentum raised inside [`with_momentum_at_least`]).
 fn update_running(bn: &BatchNorm, spec: &NormSpec, device: &Device) {
     let Some((mean, var)) = spec.batch.lock().expect("batch statistics").take() else {
         return;
     };
     let c = mean.len();
-    let m = bn.momentum;
+    let m = MOMENTUM
+        .with(Cell::get)
+        .map_or(bn.momentum, |floor| bn.momentum.max(floor));
     let batch = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [c]), device).detach();
     let running_mean = bn.running_mean.value_sync().to_device(device);
     let running_var = bn.running_var.value_sync().to_device(device);

@@ -275,7 +275,7 @@ pub struct NormGrads {
     pub dz: Vec<f32>,
     pub dgamma: Vec<f32>,
     pub dbeta: Vec<f32>,
-    /// `sum dz` per channel: the gradient of a bias added before the normalisation.
+    /// The gradient of a bias added before the normalisation: exactly zero (see [`backward`]).
     pub dbias: Vec<f32>,
 }
 
@@ -391,7 +391,10 @@ pub fn backward(
             });
         }
     }
-    let dbias = channel_sums(&dz, layout);
+    // sum dz = k (sum dy - N mean dy - sum x_hat * ...) = 0, as sum x_hat = 0: a bias before
+    // batch normalisation gets no gradient (its tiny rounding residue would drive Adam's
+    // normalised step like a signal).
+    let dbias = vec![0.0f32; channels];
     NormGrads {
         dz,
         dgamma: sums.iter().map(|s| s.1 as f32).collect(),
@@ -480,7 +483,8 @@ mod tests {
                     g.dz[i]
                 );
             }
-            assert!(g.dbias.iter().all(|v| v.abs() < 1e-4), "sum dz is zero: {:?}", g.dbias);
+            let sums = channel_sums(&g.dz, layout);
+            assert!(sums.iter().all(|v| v.abs() < 1e-4), "sum dz is zero: {sums:?}");
         }
     }
 }

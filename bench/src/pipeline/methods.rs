@@ -1,0 +1,201 @@
+//! A method (a network variant and its loss) trained with several seeds and scored on the
+//! evaluation frames: every seed's scores, and their mean and spread per truth.
+
+use std::path::Path;
+
+use anyhow::Result;
+use serde::Serialize;
+use sim::Class;
+use ufo::nn::fusion::Variant;
+
+use crate::pipeline::predict::{PredictSummary, Score, predict_on};
+use crate::pipeline::run::Prepared;
+use crate::pipeline::train::{TrainOptions, TrainSummary, load_model, train_on};
+
+/// Mean and sample standard deviation over seeds (`std` needs two values).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Stat {
+    pub mean: Option<f64>,
+    pub std: Option<f64>,
+    /// Seeds that gave a value.
+    pub n: usize,
+}
+
+impl Stat {
+    pub fn of(values: impl IntoIterator<Item = Option<f64>>) -> Stat {
+        let v: Vec<f64> = values.into_iter().flatten().collect();
+        let n = v.len();
+        if n == 0 {
+            return Stat::default();
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let std = (n > 1).then(|| (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt());
+        Stat {
+            mean: Some(mean),
+            std,
+            n,
+        }
+    }
+}
+
+/// Whether `a` leads `b`: by more than both spreads.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Lead {
+    /// `a - b` exceeds both standard deviations.
+    Leads,
+    /// `b - a` exceeds both.
+    Trails,
+    /// The difference is within a spread (or a spread is unknown).
+    Within,
+}
+
+impl Lead {
+    pub fn of(a: &Stat, b: &Stat) -> Lead {
+        let (Some(ma), Some(mb), Some(sa), Some(sb)) = (a.mean, b.mean, a.std, b.std) else {
+            return Lead::Within;
+        };
+        let d = ma - mb;
+        if d > sa.max(sb) {
+            Lead::Leads
+        } else if -d > sa.max(sb) {
+            Lead::Trails
+        } else {
+            Lead::Within
+        }
+    }
+}
+
+/// One truth's scores over seeds.
+#[derive(Clone, Debug, Serialize)]
+pub struct RowStats {
+    pub accuracy: Stat,
+    pub mean_iou: Stat,
+    pub mean_iou_all_classes: Stat,
+    pub iou: Vec<Stat>,
+}
+
+impl RowStats {
+    fn of<'a>(scores: impl Iterator<Item = &'a Score> + Clone) -> RowStats {
+        RowStats {
+            accuracy: Stat::of(scores.clone().map(|s| s.accuracy)),
+            mean_iou: Stat::of(scores.clone().map(|s| s.mean_iou)),
+            mean_iou_all_classes: Stat::of(scores.clone().map(|s| s.mean_iou_all_classes)),
+            iou: (0..Class::COUNT)
+                .map(|k| Stat::of(scores.clone().map(|s| s.iou[k])))
+                .collect(),
+        }
+    }
+}
+
+/// One seed's training and prediction.
+#[derive(Debug, Serialize)]
+pub struct SeedRun {
+    pub seed: u64,
+    pub train: TrainSummary,
+    pub predict: PredictSummary,
+}
+
+/// A method over its seeds.
+#[derive(Debug, Serialize)]
+pub struct MethodResult {
+    /// `ufo`, `lidar_only`, `ufo_plain`, ...
+    pub method: String,
+    pub variant: Variant,
+    pub uncertainty_weighted: bool,
+    pub seeds: Vec<SeedRun>,
+    pub pseudo: RowStats,
+    pub exact_observed: RowStats,
+    pub exact_unobserved: RowStats,
+    pub exact_aggregated: Option<RowStats>,
+    /// mIoU against pseudo truth minus against exact truth, same cells.
+    pub protocol_bias: Stat,
+    /// Every seed's validation loss flattened.
+    pub converged: bool,
+}
+
+/// The name of a method.
+pub fn method_name(variant: Variant, weighted: bool) -> String {
+    format!("{}{}", variant.name(), if weighted { "" } else { "_plain" })
+}
+
+/// The training seed of repeat `k`.
+pub fn seed(k: usize) -> u64 {
+    7 + 1000 * k as u64
+}
+
+/// Trains `seeds` networks of one method and predicts the evaluation frames with each:
+/// `models/METHOD/seed-S/`, `predictions/METHOD/seed-S/`.
+pub fn train_and_predict(
+    p: &Prepared,
+    out: &Path,
+    variant: Variant,
+    weighted: bool,
+    steps: usize,
+    seeds: usize,
+) -> Result<MethodResult> {
+    let method = method_name(variant, weighted);
+    let mut runs = Vec::new();
+    for k in 0..seeds {
+        let seed = seed(k);
+        let opt = TrainOptions {
+            variant,
+            uncertainty_weighted: weighted,
+            steps: Some(steps),
+            seed,
+        };
+        let dir = out.join("models").join(&method).join(format!("seed-{seed}"));
+        let train = train_on(&p.train_frames, &p.validation_frames, &p.grid, &p.seg, &dir, &opt)?;
+        let model = load_model(&dir)?;
+        let pred_dir = out.join("predictions").join(&method).join(format!("seed-{seed}"));
+        let predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
+        runs.push(SeedRun { seed, train, predict });
+    }
+    let scores = || runs.iter().map(|r| &r.predict.scores);
+    let aggregated: Vec<&Score> = scores().filter_map(|s| s.exact_aggregated.as_ref()).collect();
+    Ok(MethodResult {
+        method,
+        variant,
+        uncertainty_weighted: weighted,
+        pseudo: RowStats::of(scores().map(|s| &s.pseudo)),
+        exact_observed: RowStats::of(scores().map(|s| &s.exact_observed)),
+        exact_unobserved: RowStats::of(scores().map(|s| &s.exact_unobserved)),
+        exact_aggregated: (aggregated.len() == runs.len()).then(|| RowStats::of(aggregated.iter().copied())),
+        protocol_bias: Stat::of(scores().map(|s| s.protocol_bias())),
+        converged: runs.iter().all(|r| r.train.report.plateaued),
+        seeds: runs,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stats_and_leads_by_hand() {
+        let s = Stat::of([Some(0.4), Some(0.5), None, Some(0.6)]);
+        assert_eq!(s.n, 3);
+        assert!((s.mean.expect("mean") - 0.5).abs() < 1e-12);
+        assert!((s.std.expect("std") - 0.1).abs() < 1e-12);
+        assert_eq!(Stat::of([Some(0.3)]).std, None);
+        let a = Stat {
+            mean: Some(0.50),
+            std: Some(0.02),
+            n: 3,
+        };
+        let b = Stat {
+            mean: Some(0.45),
+            std: Some(0.03),
+            n: 3,
+        };
+        assert_eq!(Lead::of(&a, &b), Lead::Leads);
+        assert_eq!(Lead::of(&b, &a), Lead::Trails);
+        let close = Stat {
+            mean: Some(0.48),
+            std: Some(0.03),
+            n: 3,
+        };
+        assert_eq!(Lead::of(&a, &close), Lead::Within, "0.02 is within 0.03");
+        assert_eq!(Lead::of(&a, &Stat::of([Some(0.1)])), Lead::Within, "no spread, no lead");
+    }
+}
