@@ -1,6 +1,9 @@
-//! `ufo/voxelise/*`, `ufo/sparse_conv/*` and `ufo/forward/*`: the sparse engine and the fusion network's forward
-//! pass on one real OS1-64 scan of the default world (voxelised at each preset), inputs from a
-//! fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
+//! `ufo/voxelise/*`, `ufo/sparse_conv/*`, `ufo/unet2d/*`, `ufo/forward/*` and `ufo/train_step/*`:
+//! the sparse engine, the dense 2D U-Net alone, the fusion network's forward pass and one Adam
+//! step of batch 8, on real OS1-64 scans of the default world (voxelised at each preset),
+//! inputs from a fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
+//!
+//! `ufo/unet2d/*` report elements = FLOPs (read "Gelem/s" as GFLOP/s).
 //!
 //! `ufo/sparse_conv/*` report elements = FLOPs (read "Gelem/s" as GFLOP/s): the custom
 //! gather-GEMM-scatter op, the same op composed from burn primitives, and a dense matmul of the
@@ -12,23 +15,39 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parry3d::math::{Pose, Rot3, Vector};
+use sim::UNKNOWN_LABEL;
 use sim::scenario::spec::PipelinePreset;
 use sim::sensor::lidar::scan::cast_scan;
 use sim::{LidarModel, Scenario, World};
-use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Variant};
+use ufo::nn::engine::layers::pad_tensor;
+use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Unet2d, Variant};
 use ufo::nn::sparse::{ActiveSet, Rulebook, sparse_conv, sparse_conv_composed};
+use ufo::train::{TrainConfig, TrainSample, new_training, train_step};
 use ufo::voxel::{Augment, FeatureMap, ScanInput, voxelise};
 
-fn scan() -> ScanInput {
+/// A scan with its returns' (x, y) and exact classes.
+type LabelledScan = (ScanInput, Vec<(f32, f32, u8)>);
+
+/// Real scans at `n` points of the first road (every 8th centreline point), with their exact
+/// point classes.
+fn scans(n: usize) -> Vec<LabelledScan> {
     let scenario = Scenario::embedded_default();
     let world = World::generate(&scenario.spec.world);
     let model = LidarModel::from_spec(&scenario.spec.sensors.lidar, scenario.spec.drive.frame_rate_hz);
-    let a = world.roads[0].centreline[0];
-    let b = world.roads[0].centreline[1];
-    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
-    let z = world.height_at_clamped(a[0], a[1]) + model.base_from_lidar.translation.z;
-    let pose = Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw));
-    let s = cast_scan(&world, &model, &|_| pose, 0.0, 1);
+    let line = &world.roads[0].centreline;
+    (0..n)
+        .map(|k| {
+            let (a, b) = (line[(8 * k) % line.len()], line[(8 * k + 1) % line.len()]);
+            let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
+            let z = world.height_at_clamped(a[0], a[1]) + model.base_from_lidar.translation.z;
+            let pose = Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw));
+            scan_at(&world, &model, pose)
+        })
+        .collect()
+}
+
+fn scan_at(world: &World, model: &LidarModel, pose: Pose) -> LabelledScan {
+    let s = cast_scan(world, model, &|_| pose, 0.0, 1);
     // Image features: 32 channels at 80 x 50 from a fixed seed; every point in front maps to
     // a pixel (what the camera's field of view gives is a subset; this is the upper bound).
     let features = FeatureMap {
@@ -41,17 +60,47 @@ fn scan() -> ScanInput {
         features,
         ..Default::default()
     };
+    let mut classes = Vec::new();
     for p in s.returns() {
         let v = p.position();
         input.points.push([v.x, v.y, v.z]);
         input.pixel.push(((input.points.len() * 31) % 4000) as u32);
+        classes.push((v.x, v.y, p.class));
     }
-    input
+    (input, classes)
 }
 
+/// Training samples at a preset: the scans, each cell labelled with the exact class of its
+/// last return (the shape of pseudo-labels: cells without returns unknown), uncertainty 0.1.
+fn samples(scans: &[LabelledScan], cfg: &NetConfig) -> Vec<TrainSample> {
+    let grid = cfg.voxel.grid;
+    scans
+        .iter()
+        .map(|(scan, classes)| {
+            let mut labels = vec![UNKNOWN_LABEL; grid.len()];
+            for &(x, y, class) in classes {
+                if let Some((r, c)) = grid.cell_of(x, y) {
+                    labels[r * grid.cols() + c] = class;
+                }
+            }
+            TrainSample {
+                scan: scan.clone(),
+                labels,
+                uncertainty: vec![0.1; grid.len()],
+            }
+        })
+        .collect()
+}
+
+// The harness's allocator (see `bench::allocator`): what `ufo-bench` itself runs with.
+#[global_allocator]
+static ALLOCATOR: bench::allocator::MiMalloc = bench::allocator::MiMalloc;
+
 fn network(c: &mut Criterion) {
+    bench::allocator::tune();
     let _ = rayon::ThreadPoolBuilder::new().num_threads(2).build_global();
-    let input = scan();
+    let batch = scans(8);
+    let input = batch[0].0.clone();
     let device = Device::flex();
     device.seed(1);
 
@@ -131,6 +180,81 @@ fn network(c: &mut Criterion) {
                 })
             });
         }
+    }
+    // Batch 8 (the paper's): the same scan repeated would share rulebook rows; 8 real scans.
+    for (name, preset) in [("ci", PipelinePreset::Ci), ("lean", PipelinePreset::Lean)] {
+        let cfg = NetConfig::preset(preset, 32, Variant::Ufo);
+        let model = FusionNet::new(&cfg, &device);
+        group.throughput(Throughput::Elements(8));
+        group.bench_function(format!("{name}_b8"), |b| {
+            b.iter(|| {
+                let scans: Vec<_> = batch.iter().map(|(s, _)| (s, Augment::default())).collect();
+                let v = voxelise(&cfg.voxel, &scans);
+                let g = Geometry::new(&v, &cfg.voxel);
+                let pred = model.predict(&v, &g);
+                assert_eq!(pred.len(), 8 * cfg.voxel.grid.len());
+                pred
+            })
+        });
+    }
+    group.finish();
+
+    // The 2D U-Net alone at inference (BatchNorm folded), batch 1, on the preset's BEV size.
+    let mut group = c.benchmark_group("ufo/unet2d");
+    group.sample_size(10);
+    for (name, preset) in [
+        ("ci", PipelinePreset::Ci),
+        ("lean", PipelinePreset::Lean),
+        ("paper", PipelinePreset::Paper),
+    ] {
+        let cfg = NetConfig::preset(preset, 32, Variant::Ufo);
+        let [h, w, _] = cfg.voxel.dims();
+        let unet = Unet2d::new(cfg.unet2d, &device);
+        let x = pad_tensor(Tensor::<4>::random(
+            [1, cfg.unet2d[0], h, w],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ));
+        group.throughput(Throughput::Elements(Unet2d::flops(cfg.unet2d, h, w)));
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let y = unet.forward(x.clone());
+                assert_eq!(y.dims(), [1, 10, h, w]);
+                y.into_data()
+            })
+        });
+    }
+    group.finish();
+
+    // One Adam step of batch 8: batch preparation (voxels, rulebooks, labels), forward,
+    // Eq. 5, backward, optimiser. The network keeps training across iterations.
+    let mut group = c.benchmark_group("ufo/train_step");
+    for (name, preset, samples_n) in [
+        ("ci_b8", PipelinePreset::Ci, 20),
+        ("lean_b8", PipelinePreset::Lean, 10),
+        ("paper_b8", PipelinePreset::Paper, 10),
+    ] {
+        group.sample_size(samples_n);
+        let net = NetConfig::preset(preset, 32, Variant::Ufo);
+        let train = samples(&batch, &net);
+        let cfg = TrainConfig {
+            augment: true,
+            ..TrainConfig::fast(1000)
+        };
+        let (model, mut optim) = new_training(&net, &cfg);
+        let mut model = Some(model);
+        let mut step = 0;
+        group.throughput(Throughput::Elements(8));
+        group.bench_function(name, |b| {
+            b.iter(|| {
+                let (next, loss, frames) =
+                    train_step(model.take().expect("model"), &mut optim, &net, &cfg, &train, step);
+                assert!(loss.is_finite() && frames == 8, "loss {loss}, {frames} frames");
+                model = Some(next);
+                step += 1;
+                loss
+            })
+        });
     }
     group.finish();
 }

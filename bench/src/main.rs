@@ -5,13 +5,16 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Result;
-use bench::options::{PresetArg, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval};
+use bench::options::{
+    CropArg, PresetArg, Protocol, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval,
+};
 use bench::pipeline::segmenter::ImageSegmenter;
 use bench::pipeline::{ablate, predict, pseudo, run, simulate, split, train};
 use bench::report::{console, table};
 use bench::{inspect, sweep};
 use clap::{Parser, Subcommand};
 use sim::Scenario;
+use sim::scenario::spec::PipelinePreset;
 
 /// Benchmark harness for off-road semantic terrain mapping (UFO): procedural worlds, sensors
 /// with exact labels, pseudo-labels, fusion network, scores against pseudo and exact truth.
@@ -89,6 +92,10 @@ enum Command {
         /// Noise of the oracle, in [0, 1].
         #[arg(long, value_parser = unit_interval, default_value_t = RunOptions::default().noise)]
         noise: f32,
+        /// What the height crop (-3, 5) m measures heights from: `fixed` (the paper's, z in the
+        /// LiDAR frame) or `terrain` (from the local ground); `train` uses the same.
+        #[arg(long, value_enum, default_value_t = CropArg::Terrain)]
+        height_crop: CropArg,
     },
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
     /// from OUT/checkpoint when interrupted).
@@ -177,10 +184,13 @@ fn load(path: &Option<PathBuf>) -> Result<Scenario> {
     })
 }
 
-/// The scenario with `--preset` applied (it is stored resolved beside the results).
-fn with_preset(mut scenario: Scenario, preset: Option<PresetArg>) -> Scenario {
+/// The scenario with `--preset` applied (it is stored resolved beside the results); without
+/// one, `--protocol full` raises a `ci` scenario to `lean`.
+fn with_preset(mut scenario: Scenario, preset: Option<PresetArg>, options: &RunOptions) -> Scenario {
     if let Some(p) = preset {
         scenario.spec.pipeline.preset = p.into();
+    } else if options.protocol == Protocol::Full && scenario.spec.pipeline.preset == PipelinePreset::Ci {
+        scenario.spec.pipeline.preset = PipelinePreset::Lean;
     }
     scenario
 }
@@ -235,7 +245,7 @@ fn dispatch(command: Command) -> Result<()> {
             preset,
             options,
         } => {
-            let scenario = with_preset(load(&scenario)?, preset);
+            let scenario = with_preset(load(&scenario)?, preset, &options);
             run::run(&scenario, &out_or(out, &scenario, ""), &options)?;
         }
         Command::Ablate {
@@ -244,7 +254,7 @@ fn dispatch(command: Command) -> Result<()> {
             preset,
             options,
         } => {
-            let scenario = with_preset(load(&scenario)?, preset);
+            let scenario = with_preset(load(&scenario)?, preset, &options);
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-ablate", scenario.name)));
             let md = ablate::run(&scenario, &out, &options)?;
             println!("{md}");
@@ -275,9 +285,10 @@ fn dispatch(command: Command) -> Result<()> {
             segmenter,
             noise,
             seg_steps,
+            height_crop,
         } => {
             let seg = ImageSegmenter::build(segmenter, noise, seg_steps, &recordings, &out)?;
-            let results = pseudo::run(&recordings, &out, &seg, None)?;
+            let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into())?;
             console::print_audit(&results, &out);
         }
         Command::Train {
@@ -295,6 +306,7 @@ fn dispatch(command: Command) -> Result<()> {
                 uncertainty_weighted: !plain_loss,
                 steps,
                 seed,
+                crop: pseudo::height_crop(&labels)?,
             };
             train_command(&recordings, &labels, &out, opt, stride)?;
         }

@@ -4,6 +4,7 @@
 use clap::ValueEnum;
 use serde::{Deserialize, Serialize};
 use sim::scenario::PipelinePreset;
+use sim::scenario::spec::HeightCrop;
 use ufo::nn::fusion::Variant;
 
 /// Where the pseudo-labels and the image features come from.
@@ -94,6 +95,22 @@ impl From<PresetArg> for PipelinePreset {
     }
 }
 
+/// A height crop on the command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum CropArg {
+    Fixed,
+    Terrain,
+}
+
+impl From<CropArg> for HeightCrop {
+    fn from(c: CropArg) -> HeightCrop {
+        match c {
+            CropArg::Fixed => HeightCrop::Fixed,
+            CropArg::Terrain => HeightCrop::Terrain,
+        }
+    }
+}
+
 /// Parses an integer >= 1 (strides, steps).
 pub fn at_least_one(s: &str) -> Result<usize, String> {
     match s.parse::<usize>() {
@@ -113,8 +130,9 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
 }
 
 /// How much a run measures: `quick` fits the default scenario into about 15 minutes on 2
-/// cores; `full` is the longer protocol for users with hours (or a GPU): every frame, 5 seeds,
-/// the paper's budget of 30 epochs.
+/// cores (every 3rd frame, 3 seeds, 5 epochs of 100 to 200 steps); `full` is the longer
+/// protocol for users with hours (or a GPU): every frame, 5 seeds, the paper's budget of 30
+/// epochs, and at least the `lean` preset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Protocol {
@@ -140,7 +158,7 @@ pub struct RunOptions {
     #[arg(long, value_enum, default_value_t = RunOptions::default().protocol)]
     pub protocol: Protocol,
     /// Optimiser steps (batch 8) of each fusion network; default: sized to the training
-    /// frames (12 epochs, 150 to 1500 steps; `full`: the paper's 30 epochs). Training stops
+    /// frames (5 epochs, 100 to 200 steps; `full`: the paper's 30 epochs). Training stops
     /// earlier when the validation loss has flattened.
     #[arg(long, value_parser = at_least_one)]
     pub steps: Option<usize>,
@@ -197,7 +215,7 @@ impl RunOptions {
     pub fn steps_for(&self, frames: usize) -> usize {
         let epoch = frames.div_ceil(8).max(1);
         self.steps.unwrap_or(match self.protocol {
-            Protocol::Quick => (12 * epoch).clamp(150, 1500),
+            Protocol::Quick => (5 * epoch).clamp(100, 200),
             Protocol::Full => 30 * epoch,
         })
     }
@@ -270,7 +288,7 @@ mod tests {
         let quick = RunOptions::default();
         assert_eq!(
             (quick.seeds(), quick.steps_for(80), quick.steps_for(8000)),
-            (3, 150, 1500)
+            (3, 100, 200)
         );
         assert!(
             message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),

@@ -387,6 +387,10 @@ fn training_resumes_after_a_kill() {
         &first.losses[..2],
         "the checkpoint kept the losses before it"
     );
+    // Weights, BatchNorm statistics and Adam's moments came back: the resumed run is the
+    // uninterrupted one, bit for bit.
+    let (_, whole) = train(&net, &cfg, &samples, &[], None, None, &mut |_| {}).expect("uninterrupted run");
+    assert_eq!(second.losses, whole.losses, "resumed vs uninterrupted losses");
     // Another configuration on the same folder is an error that says what changed; the
     // checkpoint is left as it was.
     let other = TrainConfig {

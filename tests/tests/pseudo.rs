@@ -191,3 +191,56 @@ fn fast_aggregation_equals_the_naive_one() {
         assert_eq!(fast[t], aggregate_naive(&cfg, &frames, &segs, t), "reference {t}");
     }
 }
+
+#[test]
+fn with_the_terrain_crop_every_in_view_return_lands_in_a_labelled_cell() {
+    // The CI world's relief (1.2 m std-dev) puts 18% of these returns below the paper's floor
+    // of z = -3 m (11% of them then land in no labelled cell); heights above the local ground
+    // keep them all, in the pseudo-labels as in the voxels.
+    use ufo::crop::{HeightCrop, Heights};
+    let frames = frames(40);
+    let cfg = config().with_crop(HeightCrop::Terrain);
+    let fixed = config();
+    let exact_points = |c: &PseudoConfig| frames.iter().map(|f| label_points_exact(f, c)).collect::<Vec<_>>();
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
+    let (terrain_labels, fixed_labels) = (
+        aggregate_all(&cfg, &exact_points(&cfg), &poses),
+        aggregate_all(&fixed, &exact_points(&fixed), &poses),
+    );
+    let g = cfg.grid;
+    let (mut seen, mut covered, mut covered_fixed, mut below_fixed) = (0usize, 0usize, 0usize, 0usize);
+    for (k, f) in frames.iter().enumerate() {
+        let points: Vec<[f32; 3]> = f
+            .scan
+            .returns()
+            .map(|p| {
+                let v = p.position();
+                [v.x, v.y, v.z]
+            })
+            .collect();
+        let heights = Heights::of_points(HeightCrop::Terrain, &g, &points);
+        for p in &points {
+            let Some((r, c)) = g.cell_of(p[0], p[1]) else { continue };
+            // In view, and within reach: up to 1 m under the crop's top above the local ground.
+            if f.camera.project(Vector::new(p[0], p[1], p[2])).is_none() || heights.height(*p) > cfg.z_range_m.1 - 1.0 {
+                continue;
+            }
+            seen += 1;
+            let cell = r * g.cols() + c;
+            covered += (terrain_labels[k].labels[cell] != UNKNOWN_LABEL) as usize;
+
+            covered_fixed += (fixed_labels[k].labels[cell] != UNKNOWN_LABEL) as usize;
+            below_fixed += (p[2] < fixed.z_range_m.0) as usize;
+        }
+    }
+    let share = |n: usize| n as f64 / seen.max(1) as f64;
+    eprintln!(
+        "{seen} in-view returns within reach: labelled cells {:.2}% (terrain crop), {:.2}% (fixed crop); \
+         {:.2}% below the fixed floor",
+        100.0 * share(covered),
+        100.0 * share(covered_fixed),
+        100.0 * share(below_fixed)
+    );
+    assert!(seen > 10_000, "{seen} returns");
+    assert!(share(covered) >= 0.995, "terrain crop covers {:.4}", share(covered));
+}

@@ -3,6 +3,7 @@
 //! network (sparse 3D U-Nets with attentive fusion, BEV compression, 2D U-Net), its
 //! uncertainty-weighted training (Eq. 5) and the metrics.
 
+pub mod crop;
 pub mod metrics;
 pub mod nn;
 pub mod pseudo;

@@ -10,6 +10,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sim::{BevGrid, Frame, UNKNOWN_LABEL};
 
+use crate::crop::{HeightCrop, Heights};
 use crate::nn::sparse::Coord;
 
 /// The voxel grid of a preset, in the LiDAR frame.
@@ -19,6 +20,10 @@ pub struct VoxelConfig {
     pub grid: BevGrid,
     /// Height crop, metres. Paper: (-3, 5).
     pub z_range_m: (f32, f32),
+    /// What the heights of the crop and the voxels are measured from (the paper's: z in the
+    /// LiDAR frame; configurations written before it load as that).
+    #[serde(default)]
+    pub crop: HeightCrop,
     /// Voxel height, metres. Paper: 0.2.
     pub voxel_height_m: f32,
     /// Points kept per voxel (N). Paper: 10.
@@ -194,8 +199,10 @@ pub fn voxelise(cfg: &VoxelConfig, scans: &[(&ScanInput, Augment)]) -> Voxels {
         let mut index: std::collections::HashMap<[i32; 3], usize> = std::collections::HashMap::new();
         let mut members: Vec<Vec<u32>> = Vec::new();
         let mut feature_sum: Vec<(Vec<f32>, u32)> = Vec::new();
-        for (k, &p) in scan.points.iter().enumerate() {
-            let q = aug.apply(p);
+        let moved: Vec<[f32; 3]> = scan.points.iter().map(|&p| aug.apply(p)).collect();
+        let heights = Heights::of_points(cfg.crop, &cfg.grid, &moved);
+        for (k, &q) in moved.iter().enumerate() {
+            let q = [q[0], q[1], heights.height(q)];
             let Some(v) = cfg.voxel_of(q) else { continue };
             let slot = *index.entry(v).or_insert_with(|| {
                 out.coords.push([b as i32, v[0], v[1], v[2]]);

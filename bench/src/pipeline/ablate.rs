@@ -11,7 +11,7 @@ use crate::options::RunOptions;
 use crate::pipeline::methods::{self, Lead, MethodResult};
 use crate::pipeline::run::{not_converged, prepare};
 use crate::report::png;
-use crate::report::table::pct_stat;
+use crate::report::table::{self, pct_stat};
 
 /// `mIoU (pseudo) | Acc (pseudo) | mIoU (exact) | Acc (exact)`, mean ± std.
 fn cells(r: &MethodResult) -> String {
@@ -68,11 +68,12 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
     let mark = |b: bool| if b { "yes" } else { "no" };
     let mut md = format!("# Ablations on `{}`\n\n", scenario.name);
     md.push_str(&format!(
-        "{} training frames (every {}th), up to {steps} steps of 8, {seeds} seeds per network, `{}` segmenter; \
+        "{} training frames ({}), up to {steps} steps of 8, {} per network, `{}` segmenter; \
          {} evaluation frames. Figures in %, mean ± std over seeds; exact = the exact world truth on the \
          observed cells.\n\n",
         p.train_frames.len(),
-        opt.train_stride(),
+        table::every_nth_frame(opt.train_stride()),
+        table::count(seeds, "seed"),
         opt.segmenter,
         p.eval_frames.len()
     ));

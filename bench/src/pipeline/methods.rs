@@ -143,6 +143,7 @@ pub fn train_and_predict(
             uncertainty_weighted: weighted,
             steps: Some(steps),
             seed,
+            crop: p.crop,
         };
         let dir = out.join("models").join(&method).join(format!("seed-{seed}"));
         let train = train_on(&p.train_frames, &p.validation_frames, &p.grid, &p.seg, &dir, &opt)?;

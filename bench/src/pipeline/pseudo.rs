@@ -6,9 +6,12 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use parry3d::math::Pose;
+use parry3d::math::{Pose, Vector};
+use rayon::prelude::*;
 use serde::Serialize;
+use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, UNKNOWN_LABEL};
+use ufo::crop::Heights;
 use ufo::pseudo::aggregate::{LabelledPoints, PseudoConfig, aggregate_all, label_points, label_points_exact};
 use ufo::pseudo::audit::{Audit, AuditReport};
 
@@ -33,46 +36,117 @@ pub struct SequenceAudit {
     pub height_crop: CropStats,
 }
 
-/// Share of a frame's in-view returns inside the BEV crop (x, y) that the height crop drops.
+/// Share of a frame's in-view returns inside the BEV crop (x, y) that the height crop drops,
+/// for the paper's fixed crop and for the terrain crop (each frame's heights from its own scan,
+/// as the voxeliser takes them).
 #[derive(Debug, Serialize)]
 pub struct CropStats {
     pub z_range_m: (f32, f32),
-    pub mean_share_dropped: f64,
-    pub max_share_dropped: f64,
-    pub per_frame: Vec<f32>,
+    /// The crop of these pseudo-labels.
+    pub crop: HeightCrop,
+    pub fixed: CropShare,
+    pub terrain: CropShare,
+}
+
+/// Shares of the in-view returns below the crop's floor (what the crop should not drop: the
+/// ground and what stands on it) and above its top (beyond the vehicle's reach).
+#[derive(Debug, Serialize)]
+pub struct CropShare {
+    pub mean_below: f64,
+    pub max_below: f64,
+    pub mean_above: f64,
+    pub below_per_frame: Vec<f32>,
+    pub above_per_frame: Vec<f32>,
+}
+
+impl CropShare {
+    fn of(below: Vec<f32>, above: Vec<f32>) -> CropShare {
+        let n = below.len().max(1) as f64;
+        CropShare {
+            mean_below: below.iter().map(|&v| v as f64).sum::<f64>() / n,
+            max_below: below.iter().fold(0.0f32, |m, &v| m.max(v)) as f64,
+            mean_above: above.iter().map(|&v| v as f64).sum::<f64>() / n,
+            below_per_frame: below,
+            above_per_frame: above,
+        }
+    }
 }
 
 impl CropStats {
     fn of(frames: &[sim::Frame], cfg: &PseudoConfig) -> CropStats {
         let g = &cfg.grid;
-        let per_frame: Vec<f32> = frames
-            .iter()
+        let (lo, hi) = cfg.z_range_m;
+        let shares: Vec<[f32; 4]> = frames
+            .par_iter()
             .map(|f| {
-                let (mut seen, mut dropped) = (0usize, 0usize);
-                for p in f.scan.returns() {
-                    let v = p.position();
-                    let inside = v.x >= g.x_min_m && v.x < g.x_max_m && v.y >= g.y_min_m && v.y < g.y_max_m;
-                    if inside && f.camera.project(v).is_some() {
+                let points: Vec<[f32; 3]> = f
+                    .scan
+                    .returns()
+                    .map(|p| {
+                        let v = p.position();
+                        [v.x, v.y, v.z]
+                    })
+                    .collect();
+                let terrain = Heights::of_points(HeightCrop::Terrain, g, &points);
+                let (mut seen, mut counts) = (0usize, [0usize; 4]);
+                for p in &points {
+                    let inside = p[0] >= g.x_min_m && p[0] < g.x_max_m && p[1] >= g.y_min_m && p[1] < g.y_max_m;
+                    if inside && f.camera.project(Vector::new(p[0], p[1], p[2])).is_some() {
                         seen += 1;
-                        dropped += (v.z < cfg.z_range_m.0 || v.z > cfg.z_range_m.1) as usize;
+                        let t = terrain.height(*p);
+                        counts[0] += (p[2] < lo) as usize;
+                        counts[1] += (p[2] > hi) as usize;
+                        counts[2] += (t < lo) as usize;
+                        counts[3] += (t > hi) as usize;
                     }
                 }
-                dropped as f32 / seen.max(1) as f32
+                counts.map(|c| c as f32 / seen.max(1) as f32)
             })
             .collect();
-        let n = per_frame.len().max(1) as f64;
+        let column = |k: usize| shares.iter().map(|s| s[k]).collect::<Vec<f32>>();
         CropStats {
             z_range_m: cfg.z_range_m,
-            mean_share_dropped: per_frame.iter().map(|&v| v as f64).sum::<f64>() / n,
-            max_share_dropped: per_frame.iter().fold(0.0f32, |m, &v| m.max(v)) as f64,
-            per_frame,
+            crop: cfg.crop,
+            fixed: CropShare::of(column(0), column(1)),
+            terrain: CropShare::of(column(2), column(3)),
         }
     }
 }
 
-pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<BevGrid>) -> Result<Vec<SequenceAudit>> {
+/// The height crop a `pseudo-label` folder was made with (`pseudo.json`; folders written
+/// before it: the paper's fixed crop).
+pub fn height_crop(labels: &Path) -> Result<HeightCrop> {
+    let path = labels.join("pseudo.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => {
+            let v: serde_json::Value =
+                serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+            let field = v.get("height_crop").cloned().unwrap_or(serde_json::Value::Null);
+            serde_json::from_value(field.clone()).with_context(|| {
+                format!(
+                    "{}: field `height_crop` = {field}: expected \"fixed\" or \"terrain\"",
+                    path.display()
+                )
+            })
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(HeightCrop::Fixed),
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+}
+
+pub fn run(
+    input: &Path,
+    out: &Path,
+    segmenter: &ImageSegmenter,
+    grid: Option<BevGrid>,
+    crop: HeightCrop,
+) -> Result<Vec<SequenceAudit>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     segmenter.save(out)?;
+    png::write_atomic(
+        &out.join("pseudo.json"),
+        &serde_json::to_string_pretty(&serde_json::json!({ "height_crop": crop }))?,
+    )?;
     let mut results = Vec::new();
     for file in recordings(input)? {
         let name = file
@@ -85,7 +159,7 @@ pub fn run(input: &Path, out: &Path, segmenter: &ImageSegmenter, grid: Option<Be
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig::paper(grid);
+        let cfg = PseudoConfig::paper(grid).with_crop(crop);
         let bar = ProgressBar::new(frames.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")

@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use serde::Serialize;
+use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
 
@@ -46,6 +47,8 @@ pub struct StageTime {
 pub struct Prepared {
     pub seg: ImageSegmenter,
     pub grid: BevGrid,
+    /// The height crop of the pseudo-labels and the networks.
+    pub crop: HeightCrop,
     pub train_frames: Vec<SplitFrame>,
     /// Held out from the training sequences: the last 15% of each (contiguous), for the
     /// validation loss.
@@ -108,7 +111,8 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     eprintln!("[2/5] segmentation and pseudo-labels");
     let pseudo_dir = out.join("pseudo");
     let seg = ImageSegmenter::build(opt.segmenter, opt.noise, opt.seg_steps, out, &pseudo_dir)?;
-    let audit = pseudo::run(out, &pseudo_dir, &seg, None)?;
+    let crop = scenario.spec.pipeline.height_crop;
+    let audit = pseudo::run(out, &pseudo_dir, &seg, None, crop)?;
     crate::report::console::print_audit(&audit, &pseudo_dir);
     lap("segmentation + pseudo-labels", &mut t);
 
@@ -120,6 +124,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
     Ok(Prepared {
         seg,
         grid,
+        crop,
         train_frames,
         validation_frames,
         eval_frames,
@@ -184,16 +189,17 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     let mut report = format!("# Run `{}`\n\n", scenario.name);
     report.push_str(&format!(
         "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames \
-         (every {}th; {} more held out for validation), up to {steps} steps of 8 per network, {seeds} seeds per \
-         method; {} evaluation frames (every {}th) of the `{}` evaluation sequences.\n\n",
+         ({}; {} more held out for validation), up to {steps} steps of 8 per network, {} per \
+         method; {} evaluation frames ({}) of the `{}` evaluation sequences.\n\n",
         frames,
         frames as f64 / sim_s.max(1e-9),
         opt.segmenter,
         p.train_frames.len(),
-        opt.train_stride(),
+        table::every_nth_frame(opt.train_stride()),
         p.validation_frames.len(),
+        table::count(seeds, "seed"),
         p.eval_frames.len(),
-        opt.eval_stride(),
+        table::every_nth_frame(opt.eval_stride()),
         scenario.spec.split.eval_world.name(),
     ));
     report.push_str(&results_section(&rows));
@@ -296,12 +302,12 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
 /// The pseudo-label audit, one row per sequence.
 pub fn audit_table(audit: &[SequenceAudit]) -> String {
     let mut s = String::from(
-        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns the height crop drops: mean | max |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns below the floor, fixed crop: mean | max | terrain crop: mean | max | above the top, fixed | terrain |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for a in audit {
         let (r, v) = (&a.audit, &a.visible_only);
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             a.sequence,
             pct(r.accuracy_vs_exact_aggregated),
             pct(r.mean_iou_vs_exact_aggregated),
@@ -310,14 +316,22 @@ pub fn audit_table(audit: &[SequenceAudit]) -> String {
             r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
             pct(v.accuracy_vs_world),
             pct(v.mean_iou_vs_world),
-            pct(Some(a.height_crop.mean_share_dropped)),
-            pct(Some(a.height_crop.max_share_dropped)),
+            pct(Some(a.height_crop.fixed.mean_below)),
+            pct(Some(a.height_crop.fixed.max_below)),
+            pct(Some(a.height_crop.terrain.mean_below)),
+            pct(Some(a.height_crop.terrain.max_below)),
+            pct(Some(a.height_crop.fixed.mean_above)),
+            pct(Some(a.height_crop.terrain.mean_above)),
         ));
     }
-    s.push_str(
+    let crop = audit.first().map_or("terrain", |a| a.height_crop.crop.name());
+    s.push_str(&format!(
         "\nThe paper's projection labels every point that projects into the image, occluded ones with the \
          occluder's class; `unoccluded points only` keeps the points the depth image shows (only a simulator can): \
-         the difference is what occlusion costs. The height crop is the paper's z in (-3, 5) m in the LiDAR frame.\n",
-    );
+         the difference is what occlusion costs. Height crop (-3, 5) m: `fixed` is the paper's (z in the LiDAR \
+         frame), `terrain` measures heights from the local ground; shares of each frame's in-view returns inside the \
+         BEV crop below the crop's floor (ground and what stands on it, lost) and above its top (beyond the \
+         vehicle's reach); these pseudo-labels and networks use the `{crop}` crop.\n"
+    ));
     s
 }

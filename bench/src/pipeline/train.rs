@@ -8,9 +8,11 @@ use burn::prelude::Device;
 use serde::Serialize;
 use sim::BevGrid;
 use sim::scenario::PipelinePreset;
+use sim::scenario::spec::HeightCrop;
 use ufo::nn::fusion::{FusionNet, NetConfig, Variant};
 use ufo::train::{TrainConfig, TrainReport, TrainSample, train};
 
+use crate::options::RunOptions;
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::pipeline::split::SplitFrame;
 use crate::progress::bar;
@@ -45,16 +47,19 @@ pub struct TrainOptions {
     /// Optimiser steps (batch 8; the paper preset: the paper's 30 epochs when `None`).
     pub steps: Option<usize>,
     pub seed: u64,
+    /// The pseudo-labels' height crop (the network voxelises with the same).
+    pub crop: HeightCrop,
 }
 
 /// The training configuration of a preset for `frames` training frames.
 pub fn train_config(preset: PipelinePreset, frames: usize, opt: &TrainOptions) -> TrainConfig {
     let mut cfg = match (preset, opt.steps) {
         (PipelinePreset::Paper, None) => TrainConfig::paper(frames),
-        (_, steps) => TrainConfig::fast(steps.unwrap_or_else(|| (12 * frames.div_ceil(8)).clamp(150, 1500))),
+        (_, steps) => TrainConfig::fast(steps.unwrap_or_else(|| RunOptions::default().steps_for(frames))),
     };
     cfg.uncertainty_weighted = opt.uncertainty_weighted;
     cfg.seed = opt.seed;
+
     cfg
 }
 
@@ -71,7 +76,7 @@ pub fn train_on(
 ) -> Result<TrainSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let preset = preset_of(grid)?;
-    let net = NetConfig::preset(preset, seg.feature_channels(), opt.variant);
+    let net = NetConfig::preset(preset, seg.feature_channels(), opt.variant).with_crop(opt.crop);
     let cfg = train_config(preset, frames.len(), opt);
     let samples: Vec<TrainSample> = frames.iter().map(|f| f.sample.clone()).collect();
     let held_out: Vec<TrainSample> = validation.iter().map(|f| f.sample.clone()).collect();

@@ -143,3 +143,28 @@ pub fn comparison(a: &MethodResult, b: &MethodResult) -> String {
     }
     s
 }
+
+/// "every frame", "every 2nd frame", "every 3rd frame", "every 12th frame".
+pub fn every_nth_frame(n: usize) -> String {
+    let suffix = match (n % 10, n % 100) {
+        (_, 11..=13) => "th",
+        (1, _) => "st",
+        (2, _) => "nd",
+        (3, _) => "rd",
+        _ => "th",
+    };
+    if n == 1 {
+        "every frame".into()
+    } else {
+        format!("every {n}{suffix} frame")
+    }
+}
+
+/// `n` and the noun, plural unless `n` is 1.
+pub fn count(n: usize, noun: &str) -> String {
+    if n == 1 {
+        format!("1 {noun}")
+    } else {
+        format!("{n} {noun}s")
+    }
+}

@@ -549,12 +549,40 @@ pub enum PipelinePreset {
 pub struct PipelineSpec {
     /// Default: `"lean"`.
     pub preset: PipelinePreset,
+    /// What the height crop (-3, 5) m of the voxels and the pseudo-labels measures heights
+    /// from: `"fixed"` (the paper's: z in the LiDAR frame) or `"terrain"` (from the local
+    /// ground). Default: `"terrain"`.
+    pub height_crop: HeightCrop,
 }
 
 impl Default for PipelineSpec {
     fn default() -> Self {
         Self {
             preset: PipelinePreset::Lean,
+            height_crop: HeightCrop::Terrain,
+        }
+    }
+}
+
+/// What the height crop measures heights from; see `ufo::crop`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeightCrop {
+    /// The paper's: z within the range in the LiDAR frame.
+    #[default]
+    Fixed,
+    /// A point's height is its z above the local ground (the lowest point within 2 m of its
+    /// cell) plus -1.9 m (the ground's z on flat terrain for the default 1.9 m mount), so that
+    /// the range keeps its meaning: (-3, 5) keeps points from 1.1 m below to 6.9 m above the
+    /// ground, and on flat ground under that mount both crops keep the same points.
+    Terrain,
+}
+
+impl HeightCrop {
+    pub fn name(self) -> &'static str {
+        match self {
+            HeightCrop::Fixed => "fixed",
+            HeightCrop::Terrain => "terrain",
         }
     }
 }

@@ -26,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use sim::scenario::spec::PipelinePreset;
 use sim::{BevGrid, Class};
 
+use crate::crop::HeightCrop;
 use crate::nn::engine::layers::{ConvBnRelu, bn_relu_padded, bn_relu_rows, conv_head, resize_padded, scatter_rows};
 use crate::nn::sparse::{ActiveSet, Rulebook, sparse_conv};
 use crate::voxel::{VoxelConfig, Voxels};
@@ -106,6 +107,7 @@ impl NetConfig {
             voxel: VoxelConfig {
                 grid,
                 z_range_m: (-3.0, 5.0),
+                crop: HeightCrop::Fixed,
                 voxel_height_m: height,
                 max_points: n,
             },
@@ -117,8 +119,15 @@ impl NetConfig {
         }
     }
 
-    /// Checks a configuration read from a file: it must be a preset's (for its variant and
-    /// image channels), so that a foreign or edited `config.json` is an error, not a panic.
+    /// The same network on heights measured by `crop` (the pseudo-labels' crop).
+    pub fn with_crop(mut self, crop: HeightCrop) -> NetConfig {
+        self.voxel.crop = crop;
+        self
+    }
+
+    /// Checks a configuration read from a file: it must be a preset's (for its variant, image
+    /// channels and height crop), so that a foreign or edited `config.json` is an error, not a
+    /// panic.
     pub fn check(&self) -> Result<(), String> {
         let preset = match self.preset.as_str() {
             "paper" => PipelinePreset::Paper,
@@ -136,7 +145,7 @@ impl NetConfig {
                 self.image_channels
             ));
         }
-        let expected = NetConfig::preset(preset, self.image_channels, self.variant);
+        let expected = NetConfig::preset(preset, self.image_channels, self.variant).with_crop(self.voxel.crop);
         if *self != expected {
             return Err(format!(
                 "differs from the `{}` preset: {self:?}, expected {expected:?}",
@@ -353,7 +362,7 @@ pub struct Unet2d {
 }
 
 impl Unet2d {
-    fn new(ch: [usize; 4], device: &Device) -> Unet2d {
+    pub fn new(ch: [usize; 4], device: &Device) -> Unet2d {
         let mut enc = Vec::new();
         for &c in &ch {
             enc.push(ConvBnRelu::new(c, c, 3, 1, 1, device));
@@ -375,8 +384,25 @@ impl Unet2d {
         }
     }
 
+    /// Multiply-adds times 2 of a forward on `[1, ch[0], h, w]`: every 3x3 convolution and the
+    /// 1x1 head (BatchNorm, ReLU and the resizes are not counted).
+    pub fn flops(ch: [usize; 4], h: usize, w: usize) -> u64 {
+        let conv = |ci: usize, co: usize, level: usize| 2 * 9 * ci * co * (h >> level) * (w >> level);
+        let mut f = 2 * ch[0] * Class::COUNT * h * w;
+        for l in 0..4 {
+            f += 2 * conv(ch[l], ch[l], l);
+            if l > 0 {
+                f += conv(ch[l - 1], ch[l], l);
+            }
+            if l < 3 {
+                f += conv(ch[l + 1] + ch[l], ch[l], l) + conv(ch[l], ch[l], l);
+            }
+        }
+        f as u64
+    }
+
     /// The engine's forward: padded NCHW `[B, C0, H + 2, W + 2]` -> logits `[B, K, H, W]`.
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let mut skips = Vec::new();
         let mut y = x;
         for l in 0..4 {
@@ -397,7 +423,7 @@ impl Unet2d {
 
     /// The same network on burn's own ops, unpadded NCHW: the reference the engine is tested
     /// against (and what checkpoints were trained with before the engine).
-    fn forward_reference(&self, x: Tensor<4>) -> Tensor<4> {
+    pub fn forward_reference(&self, x: Tensor<4>) -> Tensor<4> {
         let mut skips = Vec::new();
         let mut y = x;
         for l in 0..4 {

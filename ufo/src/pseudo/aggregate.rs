@@ -16,6 +16,8 @@ use parry3d::math::{Mat3, Pose, Vector};
 use rayon::prelude::*;
 use sim::{BevGrid, Class, Frame, UNKNOWN_LABEL};
 
+use crate::crop::{GroundBuilder, HeightCrop};
+
 /// Aggregation settings; the paper's are the defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PseudoConfig {
@@ -33,6 +35,9 @@ pub struct PseudoConfig {
     pub grid: BevGrid,
     /// Height crop in the reference LiDAR frame, metres. Paper: (-3, 5).
     pub z_range_m: (f32, f32),
+    /// What the crop's heights are measured from (the paper's: z in the LiDAR frame; with
+    /// `Terrain`, from the local ground of the window's points).
+    pub crop: HeightCrop,
     /// A point counts as seen by the camera when the depth image agrees within this share of
     /// its depth (plus 5 cm); `None` keeps every point that projects into the image, as the
     /// paper does (a real camera gives no depth image).
@@ -50,8 +55,14 @@ impl PseudoConfig {
             dynamic_weight: 3,
             grid,
             z_range_m: (-3.0, 5.0),
+            crop: HeightCrop::Fixed,
             visibility_tolerance: None,
         }
+    }
+
+    /// The same with heights measured by `crop`.
+    pub fn with_crop(self, crop: HeightCrop) -> PseudoConfig {
+        PseudoConfig { crop, ..self }
     }
 
     /// The paper's, but only points the depth image shows unoccluded are labelled: what only
@@ -136,6 +147,17 @@ pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], 
     let (rows, cols) = (g.rows() as f32, g.cols() as f32);
     let (lo, hi) = (t.saturating_sub(cfg.past), (t + cfg.future).min(points.len() - 1));
     let dynamic = Class::Dynamic.index();
+    // The terrain crop's ground: one pass over the window's points in the reference frame.
+    let mut ground = GroundBuilder::new(cfg.crop, g);
+    if cfg.crop != HeightCrop::Fixed {
+        for frame_points in points.iter().take(hi + 1).skip(lo) {
+            for w in &frame_points.world {
+                let p = m * *w + tr;
+                ground.add([p.x, p.y, p.z]);
+            }
+        }
+    }
+    let heights = ground.finish();
     for (tp, frame_points) in points.iter().enumerate().take(hi + 1).skip(lo) {
         let near = tp.abs_diff(t) <= cfg.dynamic_half_window;
         for (w, &c) in frame_points.world.iter().zip(&frame_points.class) {
@@ -143,7 +165,8 @@ pub fn aggregate(cfg: &PseudoConfig, points: &[LabelledPoints], poses: &[Pose], 
                 continue;
             }
             let p = m * *w + tr;
-            if p.z < cfg.z_range_m.0 || p.z > cfg.z_range_m.1 {
+            let z = heights.height([p.x, p.y, p.z]);
+            if z < cfg.z_range_m.0 || z > cfg.z_range_m.1 {
                 continue;
             }
             let (r, col) = ((p.x - g.x_min_m) * inv_cell, (p.y - g.y_min_m) * inv_cell);
