@@ -362,6 +362,16 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
         .try_to_vec::<f32>()
         .expect("f32 data");
     assert_eq!(a, b, "outputs after a checkpoint round trip");
+    // The same weights, the same bytes (header included), however often they are saved.
+    let again = dir.join("again.safetensors");
+    for _ in 0..4 {
+        save_weights(&loaded, &again).expect("save again");
+        assert_eq!(
+            std::fs::read(&path).expect("first"),
+            std::fs::read(&again).expect("again"),
+            "same weights, same file"
+        );
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -395,13 +395,21 @@ pub fn prepare(
     (v, g, labels, unc)
 }
 
+/// A store whose header is the same bytes for the same weights: burn's default metadata is a
+/// `HashMap` of three entries, serialised in a random order; one entry has one order.
+fn deterministic_store() -> SafetensorsStore {
+    SafetensorsStore::from_bytes(None)
+        .clear_metadata()
+        .metadata("producer", "burn")
+}
+
 /// Saves weights (safetensors) to `path`, atomically.
 pub fn save_weights<M: ModuleSnapshot>(model: &M, path: &Path) -> Result<(), TrainError> {
     let err = |message: String| TrainError::Checkpoint {
         path: path.to_path_buf(),
         message,
     };
-    let mut store = SafetensorsStore::from_bytes(None);
+    let mut store = deterministic_store();
     model.save_into(&mut store).map_err(|e| err(format!("{e:?}")))?;
     let bytes = store.get_bytes().map_err(|e| err(format!("{e:?}")))?;
     sim::fs::write_atomic(path, &bytes).map_err(|e| err(e.to_string()))
@@ -506,7 +514,7 @@ fn weights_bytes<M: ModuleSnapshot>(model: &M) -> Result<Vec<u8>, TrainError> {
         path: PathBuf::from("<memory>"),
         message,
     };
-    let mut store = SafetensorsStore::from_bytes(None);
+    let mut store = deterministic_store();
     model.save_into(&mut store).map_err(|e| err(format!("{e:?}")))?;
     store.get_bytes().map_err(|e| err(format!("{e:?}")))
 }

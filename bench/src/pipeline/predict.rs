@@ -251,4 +251,71 @@ mod tests {
         assert_eq!(s.exact_observed.accuracy, Some(0.5));
         assert!(s.protocol_bias().expect("bias") > 0.0);
     }
+
+    /// A "network" that predicts the pseudo-labels themselves scores, on the headline exact
+    /// row, exactly what the pseudo-label audit says of them against the world truth, and on
+    /// the exact aggregated row what the audit says against the exact aggregation: the two
+    /// score the same cells.
+    #[test]
+    fn predicting_the_pseudo_labels_scores_the_audit_figures() {
+        use ufo::pseudo::aggregate::PseudoLabels;
+        use ufo::pseudo::audit::Audit;
+        let cells = 4096;
+        // Classes 0..10 with unknown cells mixed in, in every truth.
+        let draw = |seed: u64, i: usize, unknown_per_16: u64| {
+            let r = sim::rng::finalise(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            if r % 16 < unknown_per_16 {
+                UNKNOWN_LABEL
+            } else {
+                ((r >> 8) % Class::COUNT as u64) as u8
+            }
+        };
+        let mut audit = Audit::default();
+        let mut m = Matrices::default();
+        for frame in 0..5u64 {
+            // Pseudo-labels agree with the world on about half the cells.
+            let world: Vec<u8> = (0..cells).map(|i| draw(frame * 3 + 1, i, 2)).collect();
+            let labels: Vec<u8> = (0..cells)
+                .map(|i| {
+                    let p = draw(frame * 3 + 2, i, 6);
+                    if p != UNKNOWN_LABEL && i % 2 == 0 { world[i] } else { p }
+                })
+                .collect();
+            let aggregated: Vec<u8> = (0..cells).map(|i| draw(frame * 3 + 3, i, 5)).collect();
+            let pseudo = PseudoLabels {
+                uncertainty: labels
+                    .iter()
+                    .map(|&l| if l == UNKNOWN_LABEL { 1.0 } else { 0.5 })
+                    .collect(),
+                points: vec![1; cells],
+                labels,
+            };
+            let exact_aggregated = PseudoLabels {
+                labels: aggregated,
+                uncertainty: vec![0.0; cells],
+                points: vec![1; cells],
+            };
+            audit.add(&pseudo, &exact_aggregated, &world);
+            m.add(
+                &pseudo.labels,
+                &pseudo.labels,
+                Some(&world),
+                Some(&exact_aggregated.labels),
+            );
+        }
+        let report = audit.report();
+        let s = Scores::of(&m);
+        assert!(report.cells_vs_world > 10_000, "{} cells", report.cells_vs_world);
+        assert_eq!(s.exact_observed.cells, report.cells_vs_world);
+        assert_eq!(s.exact_observed.confusion.counts, audit.vs_world.counts);
+        assert_eq!(s.exact_observed.accuracy, report.accuracy_vs_world);
+        assert_eq!(s.exact_observed.mean_iou, report.mean_iou_vs_world);
+        let acc = report.accuracy_vs_world.expect("accuracy");
+        assert!(acc > 0.5 && acc < 0.6, "about half the cells agree: {acc}");
+        let aggregated = s.exact_aggregated.as_ref().expect("aggregated row");
+        assert_eq!(aggregated.confusion.counts, audit.vs_exact_aggregated.counts);
+        assert_eq!(aggregated.mean_iou, report.mean_iou_vs_exact_aggregated);
+        // And against its own pseudo truth it is perfect.
+        assert_eq!(s.pseudo.accuracy, Some(1.0));
+    }
 }
