@@ -210,14 +210,7 @@ fn with_the_terrain_crop_every_in_view_return_lands_in_a_labelled_cell() {
     let g = cfg.grid;
     let (mut seen, mut covered, mut covered_fixed, mut below_fixed) = (0usize, 0usize, 0usize, 0usize);
     for (k, f) in frames.iter().enumerate() {
-        let points: Vec<[f32; 3]> = f
-            .scan
-            .returns()
-            .map(|p| {
-                let v = p.position();
-                [v.x, v.y, v.z]
-            })
-            .collect();
+        let points: Vec<[f32; 3]> = f.scan.return_positions().collect();
         let heights = Heights::of_points(HeightCrop::Terrain, &g, &points);
         for p in &points {
             let Some((r, c)) = g.cell_of(p[0], p[1]) else { continue };

@@ -79,14 +79,7 @@ impl CropStats {
         let shares: Vec<[f32; 4]> = frames
             .par_iter()
             .map(|f| {
-                let points: Vec<[f32; 3]> = f
-                    .scan
-                    .returns()
-                    .map(|p| {
-                        let v = p.position();
-                        [v.x, v.y, v.z]
-                    })
-                    .collect();
+                let points: Vec<[f32; 3]> = f.scan.return_positions().collect();
                 let terrain = Heights::of_points(HeightCrop::Terrain, g, &points);
                 let (mut seen, mut counts) = (0usize, [0usize; 4]);
                 for p in &points {

@@ -16,7 +16,7 @@ use crate::nn::sparse::Rulebook;
 
 /// Accumulator registers a tile uses.
 const ACC: usize = 24;
-const LANES: usize = 16;
+use crate::nn::engine::conv::LANES;
 /// Pairs per parallel work item.
 const CHUNK: usize = 512;
 
@@ -100,15 +100,7 @@ mod avx512 {
     use std::arch::x86_64::*;
 
     use super::*;
-
-    #[inline(always)]
-    fn mask(valid: usize) -> __mmask16 {
-        if valid >= LANES {
-            0xffff
-        } else {
-            ((1u32 << valid) - 1) as __mmask16
-        }
-    }
+    use crate::nn::engine::conv::mask;
 
     /// All tiles of one chunk of pairs, dispatched on the output's vector count.
     #[target_feature(enable = "avx512f")]
@@ -132,8 +124,7 @@ mod avx512 {
                 7 | 8 => run::<8, 3>(x, w, c_in, c_out, ins, outs, out),
                 _ => {
                     // Wider outputs: 8 vectors at a time.
-                    for (j, v0) in (0..nv).step_by(8).enumerate() {
-                        let _ = j;
+                    for v0 in (0..nv).step_by(8) {
                         let part = (c_out - v0 * LANES).min(8 * LANES);
                         run_part::<8, 3>(x, w, c_in, c_out, v0 * LANES, part, ins, outs, out);
                     }

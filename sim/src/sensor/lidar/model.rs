@@ -172,6 +172,11 @@ impl Scan {
         self.points.iter().filter(|p| p.is_return())
     }
 
+    /// Positions of the returned points, `[x, y, z]` in the LiDAR frame.
+    pub fn return_positions(&self) -> impl Iterator<Item = [f32; 3]> + '_ {
+        self.returns().map(|p| [p.x, p.y, p.z])
+    }
+
     /// The point of one ray.
     pub fn point(&self, ring: usize, column: usize) -> &LidarPoint {
         &self.points[column * self.beams + ring]

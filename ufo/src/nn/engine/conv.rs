@@ -366,22 +366,24 @@ fn portable_weight_grad_band(
     }
 }
 
+/// The first `valid` lanes of a 16-lane vector (all of them from 16 on): the mask of a run's
+/// last, partial vector, for the engine's and the sparse kernels' AVX-512 loads and stores.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn mask(valid: usize) -> std::arch::x86_64::__mmask16 {
+    if valid >= LANES {
+        0xffff
+    } else {
+        ((1u32 << valid) - 1) as std::arch::x86_64::__mmask16
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::needless_range_loop)] // index loops over register arrays unroll to straight-line FMAs
 mod avx512 {
     use std::arch::x86_64::*;
 
     use super::*;
-
-    /// Lanes of the last vector of a run of `width` pixels that are inside it.
-    #[inline(always)]
-    fn mask(valid: usize) -> __mmask16 {
-        if valid >= LANES {
-            0xffff
-        } else {
-            ((1u32 << valid) - 1) as __mmask16
-        }
-    }
 
     /// One register tile: `N` vectors of CB channels from the taps' sources; with `MASKED`
     /// the last vector of each tap loads only the lanes inside its source row.
