@@ -159,22 +159,94 @@ enum Command {
     },
     /// A grid of full runs over scenario fields and run options (SWEEP.toml; see
     /// `sweeps/ci.toml`): one table, a CSV, PNG plots and regression gates; finished
-    /// cells are skipped on a re-run.
-    Sweep {
-        /// The sweep file.
-        sweep: PathBuf,
-        /// Output folder; default `runs/sweep-NAME`.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Cells run at once (default: the file's `jobs`, else 1).
-        #[arg(long, value_parser = at_least_one)]
-        jobs: Option<usize>,
-    },
+    /// cells are skipped on a re-run. `sweep FILE` runs every cell here; `sweep plan`,
+    /// `sweep cell` and `sweep merge` hand the cells to Slurm or Kubernetes.
+    Sweep(SweepArgs),
     /// Check a scenario file and print it fully resolved (every default filled in).
     Check {
         /// Scenario file.
         scenario: PathBuf,
     },
+}
+
+#[derive(clap::Args, Debug)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+struct SweepArgs {
+    #[command(subcommand)]
+    step: Option<SweepStep>,
+    /// The sweep file (plan, run every cell here, merge).
+    #[arg(required = true)]
+    sweep: Option<PathBuf>,
+    /// Output folder; default `runs/sweep-NAME`.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Cells run at once (default: the file's `jobs`, else 1).
+    #[arg(long, value_parser = at_least_one)]
+    jobs: Option<usize>,
+}
+
+#[derive(Subcommand, Debug)]
+enum SweepStep {
+    /// Check every cell and write the plan folder: each cell's resolved scenario and options,
+    /// `slurm.sbatch` (a job array over the cells) and `k8s-indexed-job.yaml` (an Indexed Job).
+    Plan {
+        /// The sweep file.
+        sweep: PathBuf,
+        /// Plan folder; default `runs/sweep-NAME`.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[command(flatten)]
+        resources: sweep::scheduler::Resources,
+    },
+    /// Run one cell of a plan folder and write its `cells/ID/cell.json` (skipped when it
+    /// exists; on failure `cells/ID/error.txt` and no `cell.json`).
+    Cell {
+        /// The plan folder.
+        dir: PathBuf,
+        /// The cell, from 0; default `$SLURM_ARRAY_TASK_ID`, else `$JOB_COMPLETION_INDEX`.
+        #[arg(long)]
+        index: Option<usize>,
+    },
+    /// Build `sweep.md`, `sweep.csv` and the plots from the finished cells of a plan folder and
+    /// apply the gates; names every cell missing or failed.
+    Merge {
+        /// The plan folder.
+        dir: PathBuf,
+    },
+}
+
+fn sweep_command(args: SweepArgs) -> Result<()> {
+    match args.step {
+        None => {
+            let Some(file) = args.sweep else {
+                anyhow::bail!("sweep: give a sweep file, or one of the steps plan, cell, merge")
+            };
+            sweep::run(&file, args.out, args.jobs)
+        }
+        Some(SweepStep::Plan { sweep, out, resources }) => {
+            let dir = out.unwrap_or_else(|| sweep::default_dir(&sweep));
+            let plan = sweep::plan(&sweep, &dir, &resources)?;
+            println!(
+                "{} cells planned in {d}; run them with one of\n  sbatch {d}/slurm.sbatch\n  kubectl apply -f {d}/k8s-indexed-job.yaml\n  ufo-bench sweep cell {d} --index N   (N from 0 to {})\nthen: ufo-bench sweep merge {d}",
+                plan.cells.len(),
+                plan.cells.len().saturating_sub(1),
+                d = dir.display()
+            );
+            Ok(())
+        }
+        Some(SweepStep::Cell { dir, index }) => {
+            let plan = sweep::plan::Plan::load(&dir)?;
+            let index = sweep::plan::cell_index(index, |v| std::env::var(v).ok())?;
+            let cell = sweep::cell(&dir, &plan, index)?;
+            println!(
+                "cell {} (index {index}) finished: {}",
+                cell.id,
+                sweep::plan::cell_dir(&dir, &cell.id).join(sweep::plan::CELL).display()
+            );
+            Ok(())
+        }
+        Some(SweepStep::Merge { dir }) => sweep::merge(&dir),
+    }
 }
 
 fn load(path: &Option<PathBuf>) -> Result<Scenario> {
@@ -260,7 +332,7 @@ fn dispatch(command: Command) -> Result<()> {
             println!("{md}");
             println!("ablation.md and ablation.json in {}", out.display());
         }
-        Command::Sweep { sweep, out, jobs } => sweep::run(&sweep, out, jobs)?,
+        Command::Sweep(args) => sweep_command(args)?,
         Command::World { scenario, out } => {
             let scenario = load(&scenario)?;
             let out = out_or(out, &scenario, "world");

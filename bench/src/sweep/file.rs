@@ -41,7 +41,7 @@ pub struct Axis {
 }
 
 /// Regression gates over every cell.
-#[derive(Debug, Default, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Gates {
     /// UFO's mIoU against pseudo truth must reach this.
@@ -227,6 +227,15 @@ impl SweepFile {
                 Err(e) => errors.push(format!("{}: cell {id}: {e:#}", file.display())),
             }
         }
+        let mut ids: Vec<&str> = cells.iter().map(|c| c.id.as_str()).collect();
+        ids.sort_unstable();
+        for pair in ids.windows(2).filter(|p| p[0] == p[1]) {
+            errors.push(format!(
+                "{}: two cells share the folder name `{}`: make the axis values differ in [A-Za-z0-9.-]",
+                file.display(),
+                pair[0]
+            ));
+        }
         anyhow::ensure!(errors.is_empty(), "{}", errors.join("\n"));
         Ok(cells)
     }
@@ -279,6 +288,20 @@ mod tests {
         assert_eq!(cell_id(&[], &[]), "base");
         let odd = axes("[[axis]]\nfield = \"name\"\nvalues = [\"a b/c\"]");
         assert_eq!(cell_id(&odd, &[0]), "name-a_b_c");
+    }
+
+    #[test]
+    fn cells_sharing_a_folder_name_are_an_error() {
+        let sweep: SweepFile =
+            toml::from_str("scenario = \"ci\"\n[[axis]]\nfield = \"description\"\nvalues = [\"a b\", \"a_b\"]")
+                .expect("sweep file");
+        let err = sweep
+            .plan(Path::new("s.toml"), &Scenario::embedded_ci())
+            .expect_err("same folder");
+        assert!(
+            err.to_string().contains("share the folder name `description-a_b`"),
+            "{err}"
+        );
     }
 
     #[test]

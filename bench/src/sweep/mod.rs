@@ -1,6 +1,13 @@
-//! A grid over scenario fields and run options, each cell a full
-//! `run`; one table, a CSV, PNG plots, regression gates. Finished cells (their `cell.json`)
-//! are skipped on a re-run.
+//! A grid over scenario fields and run options, each cell a full `run`; one table, a CSV, PNG
+//! plots, regression gates. Three steps, one code path whoever runs the cells:
+//! - `plan` checks every cell and writes them into a folder ([`plan`]), with a Slurm job array
+//!   and a Kubernetes Indexed Job over them ([`scheduler`]);
+//! - `cell` runs one cell of the folder (a local thread, an array task, a pod) and writes its
+//!   `cell.json` atomically, or its `error.txt`; a finished cell is skipped on a re-run;
+//! - `merge` builds the table, CSV and plots from the `cell.json` files and applies the gates,
+//!   naming the cells missing or failed.
+//!
+//! `ufo-bench sweep FILE` is plan, every cell here (`jobs` at a time), merge.
 //!
 //! ```toml
 //! scenario = "../scenarios/ci.toml" # relative to this file; or "default" / "ci" (embedded)
@@ -21,7 +28,9 @@
 
 pub mod file;
 pub mod gates;
+pub mod plan;
 pub mod report;
+pub mod scheduler;
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -32,51 +41,134 @@ use crate::pipeline;
 use crate::pipeline::pseudo::SequenceAudit;
 use crate::report::png;
 use file::{Cell, MethodScores, PlannedCell, SweepFile};
+use plan::{CELL, ERROR, Plan, cell_dir};
+use scheduler::Resources;
 
-/// Runs a sweep file: plans and checks every cell, runs the cells not finished before
-/// (`jobs` at a time), writes the table, CSV and plots, and applies the gates.
-pub fn run(file: &Path, out: Option<PathBuf>, jobs_override: Option<usize>) -> Result<()> {
-    let sweep = SweepFile::load(file)?;
-    let base = sweep.base_scenario(file)?;
-    let cells = sweep.plan(file, &base)?;
+/// The default plan folder of a sweep file: `runs/sweep-NAME`.
+pub fn default_dir(file: &Path) -> PathBuf {
     let name = file
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "sweep".into());
-    let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("sweep-{name}")));
-    std::fs::create_dir_all(out.join("cells")).with_context(|| format!("creating {}", out.display()))?;
-    let jobs = jobs_override.unwrap_or(sweep.jobs).max(1);
+    PathBuf::from("runs").join(format!("sweep-{name}"))
+}
+
+/// Plans `file` into `dir` and writes `slurm.sbatch` and `k8s-indexed-job.yaml` beside it.
+pub fn plan(file: &Path, dir: &Path, resources: &Resources) -> Result<Plan> {
+    let (plan, _) = Plan::write(file, dir)?;
+    let abs = std::path::absolute(dir).with_context(|| format!("the absolute path of {}", dir.display()))?;
+    let exe = match &resources.exe {
+        Some(e) => e.clone(),
+        None => std::env::current_exe()
+            .context("the path of this ufo-bench (pass --exe)")?
+            .display()
+            .to_string(),
+    };
+    png::write_atomic(
+        &dir.join("slurm.sbatch"),
+        &scheduler::slurm_sbatch(&plan, &abs, &exe, resources),
+    )?;
+    png::write_atomic(
+        &dir.join("k8s-indexed-job.yaml"),
+        &scheduler::k8s_indexed_job(&plan, resources),
+    )?;
+    Ok(plan)
+}
+
+/// Runs a sweep file here: plan, the cells not finished before (`jobs` at a time), merge.
+pub fn run(file: &Path, out: Option<PathBuf>, jobs_override: Option<usize>) -> Result<()> {
+    let jobs = jobs_override.unwrap_or(SweepFile::load(file)?.jobs).max(1);
+    let out = out.unwrap_or_else(|| default_dir(file));
+    let plan = plan(file, &out, &Resources::default())?;
     eprintln!(
-        "sweep {name}: {} cells, {jobs} at a time, into {}",
-        cells.len(),
+        "sweep {}: {} cells, {jobs} at a time, into {}",
+        plan.name,
+        plan.cells.len(),
         out.display()
     );
-    // Popped from the back: reversed so that cells start in grid order.
-    let queue = Mutex::new(cells.iter().enumerate().rev().collect::<Vec<_>>());
-    let done: Mutex<Vec<(usize, Result<Cell>)>> = Mutex::new(Vec::new());
+    // Popped from the back: reversed so that cells start in grid order. A failed cell is
+    // reported here and by name in the merge.
+    let queue = Mutex::new((0..plan.cells.len()).rev().collect::<Vec<_>>());
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| {
-                while let Some((k, cell)) = queue.lock().expect("queue").pop() {
-                    let result = run_cell(cell, &out.join("cells").join(&cell.id));
-                    done.lock().expect("results").push((k, result));
+                while let Some(k) = queue.lock().expect("queue").pop() {
+                    if let Err(e) = cell(&out, &plan, k) {
+                        eprintln!("cell {}: failed: {e:#}", plan.cells[k].id);
+                    }
                 }
             });
         }
     });
-    let mut done = done.into_inner().expect("results");
-    done.sort_by_key(|d| d.0);
-    let mut results = Vec::new();
-    for (k, r) in done {
-        results.push(r.with_context(|| format!("sweep cell {}", cells[k].id))?);
+    merge(&out)
+}
+
+/// Runs cell `index` of the plan folder `dir` (skipped when its `cell.json` exists). On failure
+/// the cell's `error.txt` holds the error and no `cell.json` is written.
+pub fn cell(dir: &Path, plan: &Plan, index: usize) -> Result<Cell> {
+    let id = &plan.entry(dir, index)?.id;
+    let error = cell_dir(dir, id).join(ERROR);
+    if error.exists() {
+        std::fs::remove_file(&error).with_context(|| format!("removing {}", error.display()))?;
     }
-    report::report(&sweep, &results, &out)?;
-    gates::gates(&sweep.gates, &results)
+    plan.cell(dir, index)
+        .and_then(|planned| run_cell(&planned, &cell_dir(dir, id)))
+        .inspect_err(|e| {
+            if let Err(w) = png::write_atomic(&error, &format!("{e:#}\n")) {
+                eprintln!("cell {id}: could not record its error: {w:#}");
+            }
+        })
+}
+
+/// Builds `sweep.md`, `sweep.csv` and the plots from the finished cells of the plan folder `dir`
+/// and applies the gates; fails naming every cell that is missing or failed.
+pub fn merge(dir: &Path) -> Result<()> {
+    let plan = Plan::load(dir)?;
+    let mut results = Vec::new();
+    let mut missing = Vec::new();
+    for (k, c) in plan.cells.iter().enumerate() {
+        let cdir = cell_dir(dir, &c.id);
+        let path = cdir.join(CELL);
+        match std::fs::read_to_string(&path) {
+            Ok(text) => {
+                let cell: Cell = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+                anyhow::ensure!(
+                    cell.id == c.id,
+                    "{}: the result of cell `{}`, not of `{}`",
+                    path.display(),
+                    cell.id,
+                    c.id
+                );
+                results.push(cell);
+            }
+            Err(_) => match std::fs::read_to_string(cdir.join(ERROR)) {
+                Ok(e) => missing.push(format!(
+                    "cell {} (index {k}): failed: {}",
+                    c.id,
+                    e.lines().next().unwrap_or("").trim()
+                )),
+                Err(_) => missing.push(format!(
+                    "cell {} (index {k}): not finished (never run, or still running)",
+                    c.id
+                )),
+            },
+        }
+    }
+    anyhow::ensure!(
+        missing.is_empty(),
+        "{}: {} of {} cells have no result:\n  {}",
+        dir.display(),
+        missing.len(),
+        plan.cells.len(),
+        missing.join("\n  ")
+    );
+    report::report(&plan.axes, &results, dir)?;
+    gates::gates(&plan.gates, &results)
 }
 
 /// Runs one cell into `dir` and writes its `cell.json`, or reads it when it exists.
 pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
-    let path = dir.join("cell.json");
+    let path = dir.join(CELL);
     if let Ok(text) = std::fs::read_to_string(&path) {
         eprintln!("cell {}: finished before, skipped", cell.id);
         return serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()));
@@ -110,4 +202,48 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
     };
     png::write_atomic(&path, &serde_json::to_string_pretty(&result)?)?;
     Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_failed_cell_leaves_its_error_and_no_result_and_the_merge_names_it() {
+        let dir = std::env::temp_dir().join(format!("ufo-sweep-fail-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let file = dir.join("s.toml");
+        std::fs::write(
+            &file,
+            "scenario = \"ci\"\n[[axis]]\nfield = \"run.noise\"\nvalues = [0.1, 0.3]\n",
+        )
+        .expect("sweep file");
+        let out = dir.join("plan");
+        let plan = plan(&file, &out, &Resources::default()).expect("plan");
+        assert!(out.join("slurm.sbatch").exists() && out.join("k8s-indexed-job.yaml").exists());
+        // Cell 1's options spoilt after planning: it fails before running anything.
+        let cdir = cell_dir(&out, &plan.cells[1].id);
+        std::fs::write(cdir.join("sweep-options.toml"), "noise = 7.0\n").expect("spoil");
+        let err = cell(&out, &plan, 1).expect_err("spoilt options");
+        assert!(format!("{err:#}").contains("run.noise = 7"), "{err:#}");
+        let recorded = std::fs::read_to_string(cdir.join(ERROR)).expect("error.txt");
+        assert!(recorded.contains("run.noise = 7"), "{recorded}");
+        assert!(!cdir.join(CELL).exists());
+        assert!(cell(&out, &plan, 2).is_err(), "out of range");
+        // Cell 0 never ran, cell 1 failed: the merge names both and writes no table.
+        let err = merge(&out).expect_err("nothing finished");
+        let message = format!("{err:#}");
+        assert!(message.contains("2 of 2 cells have no result"), "{message}");
+        assert!(
+            message.contains(&format!("cell {} (index 0): not finished", plan.cells[0].id)),
+            "{message}"
+        );
+        assert!(
+            message.contains(&format!("cell {} (index 1): failed: ", plan.cells[1].id)),
+            "{message}"
+        );
+        assert!(!out.join("sweep.csv").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -6,11 +6,12 @@ use anyhow::Result;
 
 use crate::report::plot::{Line, plot};
 use crate::report::{pct, png};
-use crate::sweep::file::{Cell, SweepFile, value_text};
+use crate::sweep::file::Cell;
+use crate::sweep::plan::PlanAxis;
 
 /// Writes `sweep.md`, `sweep.csv` and `plot_FIELD_{pseudo,exact}.png`, and prints the table.
-pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
-    let fields: Vec<&str> = sweep.axes.iter().map(|a| a.field.as_str()).collect();
+pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
+    let fields: Vec<&str> = axes.iter().map(|a| a.field.as_str()).collect();
     let methods: Vec<String> = cells
         .first()
         .map(|c| c.methods.iter().map(|m| m.method.clone()).collect())
@@ -55,7 +56,7 @@ pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
     png::write_atomic(&out.join("sweep.csv"), &csv)?;
     // One plot per axis and truth: mIoU against the axis value (mean over the other axes), a
     // line per method and one for the pseudo-labels.
-    for (ai, axis) in sweep.axes.iter().enumerate() {
+    for (ai, axis) in axes.iter().enumerate() {
         for (truth, exact) in [("pseudo", false), ("exact", true)] {
             let mut lines: Vec<Line> = Vec::new();
             let palette = [
@@ -70,7 +71,7 @@ pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
                     .map(|vi| {
                         let v: Vec<f64> = cells
                             .iter()
-                            .filter(|c| c.values[ai] == value_text(&axis.values[vi]))
+                            .filter(|c| c.values[ai] == axis.values[vi])
                             .filter_map(|c| {
                                 c.methods
                                     .get(mi)
@@ -90,7 +91,7 @@ pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
                 .map(|vi| {
                     let v: Vec<f64> = cells
                         .iter()
-                        .filter(|c| c.values[ai] == value_text(&axis.values[vi]))
+                        .filter(|c| c.values[ai] == axis.values[vi])
                         .filter_map(|c| c.pseudo_miou)
                         .collect();
                     (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
@@ -101,8 +102,11 @@ pub fn report(sweep: &SweepFile, cells: &[Cell], out: &Path) -> Result<()> {
                 colour: [120, 120, 120],
                 ys,
             });
-            let labels: Vec<String> = axis.values.iter().map(value_text).collect();
-            let img = plot(&format!("mIoU vs {} truth, by {}", truth, axis.field), &labels, &lines);
+            let img = plot(
+                &format!("mIoU vs {} truth, by {}", truth, axis.field),
+                &axis.values,
+                &lines,
+            );
             let file = format!("plot_{}_{truth}.png", axis.field.replace('.', "_"));
             png::save_atomic(&img, &out.join(file))?;
         }
