@@ -39,6 +39,11 @@ enum Command {
         /// Network preset (BEV grid, voxels, channels); default: the scenario's `[pipeline] preset`.
         #[arg(long, value_enum)]
         preset: Option<PresetArg>,
+        /// Run on these recordings instead of simulating the scenario: a `simulate` output, a
+        /// folder of .mcap files, a RELLIS-3D sequence folder or the dataset's root. The run
+        /// starts at the pseudo-labels; the scenario gives the preset and the height crop.
+        #[arg(long)]
+        recordings: Option<PathBuf>,
         #[command(flatten)]
         options: RunOptions,
     },
@@ -77,7 +82,8 @@ enum Command {
     /// Pseudo-labels with uncertainty (Eq. 1-4) for recordings, and their audit against the
     /// exact aggregated truth and the exact world truth.
     PseudoLabel {
-        /// A `simulate` output folder, a folder of .mcap files, or one .mcap file.
+        /// A `simulate` output folder, a folder of .mcap files, one .mcap file, a RELLIS-3D
+        /// sequence folder, or a folder of them (the dataset's root).
         recordings: PathBuf,
         /// Output folder.
         #[arg(long)]
@@ -100,7 +106,8 @@ enum Command {
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
     /// from OUT/checkpoint when interrupted).
     Train {
-        /// A `simulate` output folder (or a folder of .mcap files).
+        /// A `simulate` output folder (or a folder of .mcap files, a RELLIS-3D sequence folder
+        /// or the dataset's root).
         recordings: PathBuf,
         /// The `pseudo-label` output folder (labels and the segmenter).
         #[arg(long)]
@@ -128,7 +135,8 @@ enum Command {
     /// Predict recordings with a trained model, from one scan and one image per frame, and
     /// score against the pseudo truth and the exact truth.
     Predict {
-        /// A `simulate` output folder (or a folder of .mcap files).
+        /// A `simulate` output folder (or a folder of .mcap files, a RELLIS-3D sequence folder
+        /// or the dataset's root).
         recordings: PathBuf,
         /// The `pseudo-label` output folder.
         #[arg(long)]
@@ -277,7 +285,7 @@ fn out_or(out: Option<PathBuf>, scenario: &Scenario, sub: &str) -> PathBuf {
 
 fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::TrainOptions, stride: usize) -> Result<()> {
     let seg = ImageSegmenter::load(labels)?;
-    let (grid, frames) = split::load_split(recordings, labels, &seg, Split::Train.prefix(), stride)?;
+    let (grid, frames) = split::load_split(recordings, labels, &seg, Split::Train, stride)?;
     let (frames, validation) = run::hold_out(frames, 0.15);
     let s = train::train_on(&frames, &validation, &grid, &seg, out, &opt)?;
     let losses = &s.report.losses;
@@ -298,14 +306,23 @@ fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::Train
 fn predict_command(recordings: &Path, labels: &Path, model: &Path, out: &Path, which: Split) -> Result<()> {
     let seg = ImageSegmenter::load(labels)?;
     let net = train::load_model(model)?;
-    let (grid, frames) = split::load_split(recordings, labels, &seg, which.prefix(), 1)?;
+    let (grid, frames) = split::load_split(recordings, labels, &seg, which, 1)?;
     train::check_model_fits(&net.config, &grid, &seg, model, labels)?;
     let s = predict::predict_on(&frames, &grid, &net, net.config.variant.name(), out)?;
+    let results = bench::report::foxglove::write_results(
+        &out.join("results"),
+        &grid,
+        &frames,
+        &[(net.config.variant.name(), &s.predictions)],
+    )?;
     print!("{}", table::table_one(&s));
     for l in &s.latency {
         println!("{:>16}: median {:.1} ms, p99 {:.1} ms", l.stage, l.median_ms, l.p99_ms);
     }
     println!("predictions and predict.json in {}", out.display());
+    for r in results {
+        println!("for Foxglove (open beside the recording): {}", r.display());
+    }
     Ok(())
 }
 
@@ -315,10 +332,11 @@ fn dispatch(command: Command) -> Result<()> {
             scenario,
             out,
             preset,
+            recordings,
             options,
         } => {
             let scenario = with_preset(load(&scenario)?, preset, &options);
-            run::run(&scenario, &out_or(out, &scenario, ""), &options)?;
+            run::run_on(&scenario, &out_or(out, &scenario, ""), &options, recordings.as_deref())?;
         }
         Command::Ablate {
             scenario,
@@ -408,6 +426,7 @@ fn main() -> ExitCode {
         scenario: None,
         out: None,
         preset: None,
+        recordings: None,
         options: RunOptions::default(),
     });
     match dispatch(command) {

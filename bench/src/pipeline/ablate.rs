@@ -41,7 +41,7 @@ fn ordering(label: &str, a: &MethodResult, b: &MethodResult) -> String {
 }
 
 pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> {
-    let p = prepare(scenario, out, opt)?;
+    let p = prepare(scenario, out, opt, None)?;
     let steps = opt.steps_for(p.train_frames.len());
     let seeds = opt.seeds();
     let runs = [

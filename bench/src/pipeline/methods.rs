@@ -149,7 +149,11 @@ pub fn train_and_predict(
         let train = train_on(&p.train_frames, &p.validation_frames, &p.grid, &p.seg, &dir, &opt)?;
         let model = load_model(&dir)?;
         let pred_dir = out.join("predictions").join(&method).join(format!("seed-{seed}"));
-        let predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
+        let mut predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
+        if k > 0 {
+            // The first seed's maps go to the results MCAP; the others stay on disk only.
+            predict.predictions.clear();
+        }
         runs.push(SeedRun { seed, train, predict });
     }
     let scores = || runs.iter().map(|r| &r.predict.scores);

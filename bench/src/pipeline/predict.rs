@@ -129,7 +129,14 @@ pub struct PredictSummary {
     pub frames: usize,
     pub scores: Scores,
     pub latency: Vec<Latency>,
+    /// The predicted classes: per sequence, the frame indices and their maps (also in
+    /// `SEQUENCE.safetensors`).
+    #[serde(skip)]
+    pub predictions: Predictions,
 }
+
+/// Per sequence, the frame indices and the class maps predicted for them.
+pub type Predictions = std::collections::BTreeMap<String, (Vec<u32>, Vec<Vec<u8>>)>;
 
 /// Predicts every frame from its one scan and one image, scores, writes PNGs every 25 frames.
 pub fn predict_on(
@@ -220,6 +227,7 @@ pub fn predict_on(
         )
         .chain([latency("network forward", t_net), latency("whole", total)])
         .collect(),
+        predictions: classes.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
     };
     png::write_atomic(&out.join("predict.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)

@@ -142,13 +142,10 @@ pub fn run(
     )?;
     let mut results = Vec::new();
     for file in recordings(input)? {
-        let name = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        eprintln!("reading {}...", file.display());
-        let frames = sim::record::mcap::read(&file)?;
-        anyhow::ensure!(!frames.is_empty(), "{}: no frames", file.display());
+        let name = file.name.clone();
+        eprintln!("reading {}...", file.path.display());
+        let frames = file.read()?;
+        anyhow::ensure!(!frames.is_empty(), "{}: no frames", file.path.display());
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
@@ -190,18 +187,24 @@ pub fn run(
         std::fs::create_dir_all(&seq_dir)?;
         ufo::pseudo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
         // Point labels (the simulator's, or a dataset's annotations) give the exact aggregated truth.
-        if frames
+        let annotated = frames
             .iter()
-            .any(|f| f.scan.returns().any(|p| p.class != UNKNOWN_LABEL))
-        {
+            .any(|f| f.scan.returns().any(|p| p.class != UNKNOWN_LABEL));
+        if annotated {
             ufo::pseudo::labels::save(&seq_dir.join("exact.safetensors"), &grid, &exact)?;
         }
         for (k, f) in frames.iter().enumerate() {
-            let Some(truth) = &f.bev_truth else { continue };
+            let Some(truth) = &f.bev_truth else {
+                // Recorded data: the annotations' aggregation is the only truth.
+                if annotated {
+                    audit.add_without_world(&pseudo[k], &exact[k]);
+                }
+                continue;
+            };
             anyhow::ensure!(
                 truth.grid == grid,
                 "{}: frame {k}: the recorded truth grid differs from the pseudo-label grid",
-                file.display()
+                file.path.display()
             );
             audit.add(&pseudo[k], &exact[k], &truth.labels);
             if let Some(v) = visible.get(k) {

@@ -10,8 +10,9 @@ use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
 
-use crate::options::RunOptions;
+use crate::options::{RunOptions, Split};
 use crate::pipeline::methods::{self, MethodResult};
+use crate::pipeline::predict::Predictions;
 use crate::pipeline::pseudo::{self, SequenceAudit};
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::pipeline::simulate;
@@ -88,7 +89,9 @@ pub fn hold_out(frames: Vec<SplitFrame>, share: f64) -> (Vec<SplitFrame>, Vec<Sp
     (train, held)
 }
 
-pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prepared> {
+/// `recordings`: run on these (a `simulate` output, MCAP files, RELLIS-3D sequences) instead of
+/// simulating the scenario, which then gives the pipeline preset and the height crop only.
+pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Option<&Path>) -> Result<Prepared> {
     let mut stages: Vec<StageTime> = Vec::new();
     std::fs::create_dir_all(out)?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
@@ -101,25 +104,38 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
         *since = Instant::now();
     };
 
-    eprintln!("[1/5] simulate");
-    let sim = simulate::run(scenario, out, false)?;
-    crate::report::console::print_simulate(&sim, out);
-    let frames: usize = sim.sequences.iter().map(|s| s.frames).sum();
-    let sim_s = t.elapsed().as_secs_f64();
-    lap("simulate", &mut t);
+    let (source, grid, mut frames, sim_s, sim_latency) = match recordings {
+        None => {
+            eprintln!("[1/5] simulate");
+            let sim = simulate::run(scenario, out, false)?;
+            crate::report::console::print_simulate(&sim, out);
+            let frames: usize = sim.sequences.iter().map(|s| s.frames).sum();
+            let sim_s = t.elapsed().as_secs_f64();
+            lap("simulate", &mut t);
+            (out, None, frames, sim_s, sim.latency)
+        }
+        Some(path) => {
+            eprintln!("[1/5] recordings in {} (not simulated)", path.display());
+            let grid = BevGrid::for_preset(scenario.spec.pipeline.preset);
+            (path, Some(grid), 0, 0.0, Vec::new())
+        }
+    };
 
     eprintln!("[2/5] segmentation and pseudo-labels");
     let pseudo_dir = out.join("pseudo");
-    let seg = ImageSegmenter::build(opt.segmenter, opt.noise, opt.seg_steps, out, &pseudo_dir)?;
+    let seg = ImageSegmenter::build(opt.segmenter, opt.noise, opt.seg_steps, source, &pseudo_dir)?;
     let crop = scenario.spec.pipeline.height_crop;
-    let audit = pseudo::run(out, &pseudo_dir, &seg, None, crop)?;
+    let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop)?;
+    if recordings.is_some() {
+        frames = audit.iter().map(|a| a.frames).sum();
+    }
     crate::report::console::print_audit(&audit, &pseudo_dir);
     lap("segmentation + pseudo-labels", &mut t);
 
     eprintln!("[3/5] image features");
-    let (grid, all_train) = load_split(out, &pseudo_dir, &seg, "train", opt.train_stride())?;
+    let (grid, all_train) = load_split(source, &pseudo_dir, &seg, Split::Train, opt.train_stride())?;
     let (train_frames, validation_frames) = hold_out(all_train, 0.15);
-    let (_, eval_frames) = load_split(out, &pseudo_dir, &seg, "eval", opt.eval_stride())?;
+    let (_, eval_frames) = load_split(source, &pseudo_dir, &seg, Split::Eval, opt.eval_stride())?;
     lap("image features", &mut t);
     Ok(Prepared {
         seg,
@@ -131,7 +147,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<Prep
         audit,
         frames,
         sim_s,
-        sim_latency: sim.latency,
+        sim_latency,
         stages,
     })
 }
@@ -165,8 +181,13 @@ pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
 }
 
 pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResult> {
+    run_on(scenario, out, opt, None)
+}
+
+/// [`run`], on `recordings` instead of a simulation of the scenario when given (see [`prepare`]).
+pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Option<&Path>) -> Result<RunResult> {
     let began = Instant::now();
-    let p = prepare(scenario, out, opt)?;
+    let p = prepare(scenario, out, opt, recordings)?;
     let mut stages = p.stages.clone();
     let (frames, sim_s, audit) = (p.frames, p.sim_s, &p.audit);
     let steps = opt.steps_for(p.train_frames.len());
@@ -186,13 +207,27 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
     });
     let rows: Vec<&MethodResult> = methods.iter().collect();
     let converged = rows.iter().all(|m| m.converged);
+    let predictions: Vec<(&str, &Predictions)> = methods
+        .iter()
+        .filter_map(|m| Some((m.method.as_str(), &m.seeds.first()?.predict.predictions)))
+        .collect();
+    let results = crate::report::foxglove::write_results(&out.join("results"), &p.grid, &p.eval_frames, &predictions)?;
     let mut report = format!("# Run `{}`\n\n", scenario.name);
+    let source = match recordings {
+        None => format!(
+            "{frames} frames simulated at {:.1} frames/s",
+            frames as f64 / sim_s.max(1e-9)
+        ),
+        Some(path) => format!("{frames} recorded frames from `{}`", path.display()),
+    };
+    let eval_world = match recordings {
+        None => format!("`{}`", scenario.spec.split.eval_world.name()),
+        Some(_) => "recorded".into(),
+    };
     report.push_str(&format!(
-        "{} frames simulated at {:.1} frames/s; pseudo-labels from the `{}` segmenter; {} training frames \
+        "{source}; pseudo-labels from the `{}` segmenter; {} training frames \
          ({}; {} more held out for validation), up to {steps} steps of 8 per network, {} per \
-         method; {} evaluation frames ({}) of the `{}` evaluation sequences.\n\n",
-        frames,
-        frames as f64 / sim_s.max(1e-9),
+         method; {} evaluation frames ({}) of the {eval_world} evaluation sequences.\n\n",
         opt.segmenter,
         p.train_frames.len(),
         table::every_nth_frame(opt.train_stride()),
@@ -200,7 +235,6 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
         table::count(seeds, "seed"),
         p.eval_frames.len(),
         table::every_nth_frame(opt.eval_stride()),
-        scenario.spec.split.eval_world.name(),
     ));
     report.push_str(&results_section(&rows));
     report.push_str("\n## Pseudo-label audit\n\n");
@@ -222,12 +256,30 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<RunResul
             }
         }
     }
+    report.push_str(&crate::report::html::pictures(out, &methods, audit)?);
+    report.push_str(&format!(
+        "\n## In Foxglove\n\nOpen `sequences/SEQUENCE.mcap` and `results/SEQUENCE.mcap` together (both files at \
+         once) with the layout `docs/foxglove-layout.json` of the repository: the point cloud and the camera \
+         (image and label in the paper's palette), with the BEV pseudo-label, its uncertainty, the exact truth \
+         and each method's prediction (first seed) as layers. Results files: {}.\n",
+        results
+            .iter()
+            .map(|p| format!("`{}`", p.strip_prefix(out).unwrap_or(p).display()))
+            .collect::<Vec<_>>()
+            .join(", ")
+    ));
     report.push_str("\n## Stages\n\n");
     for s in &stages {
         report.push_str(&format!("- {}: {:.0} s\n", s.stage, s.wall_s));
     }
     report.push_str(&format!("- total: {:.0} s\n", began.elapsed().as_secs_f64()));
     png::write_atomic(&out.join("report.md"), &report)?;
+    crate::report::html::write_html(
+        &report,
+        out,
+        &out.join("report.html"),
+        &format!("Run {}", scenario.name),
+    )?;
     let metrics = RunMetrics {
         scenario: &scenario.name,
         options: opt,

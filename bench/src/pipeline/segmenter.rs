@@ -2,7 +2,7 @@
 //! on the `train_*` recordings; its files (`segmenter.json`, `segnet.safetensors`) so that
 //! `train` and `predict` rebuild the same one.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -15,8 +15,8 @@ use ufo::nn::seg2d::{
 };
 use ufo::voxel::FeatureMap;
 
-use crate::options::SegmenterKind;
-use crate::pipeline::recordings::recordings;
+use crate::options::{SegmenterKind, Split};
+use crate::pipeline::recordings::{Recording, recordings};
 use crate::report::{pct, png};
 
 /// How images are segmented.
@@ -151,10 +151,16 @@ pub struct SegmentationReport {
 /// Trains the segmentation network on the `train_*` recordings and scores it on the others.
 pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(ImageSegmenter, SegmentationReport)> {
     let files = recordings(input)?;
-    let is_train = |p: &PathBuf| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with("train"));
+    let is_train = |r: &Recording| r.split() == Some(Split::Train);
     let mut samples = Vec::new();
     for file in files.iter().filter(|p| is_train(p)) {
-        for f in sim::record::mcap::read(file)?.iter().step_by(2) {
+        // Frames without a label image (RELLIS-3D labels a subset) teach nothing.
+        for f in file
+            .read()?
+            .iter()
+            .step_by(2)
+            .filter(|f| f.image.label.iter().any(|&c| c != sim::UNKNOWN_LABEL))
+        {
             let (w, h) = (f.image.width as usize, f.image.height as usize);
             samples.push(SegSample {
                 rgb: resize_rgb(&f.image.rgb, w, h, cfg.width, cfg.height),
@@ -179,7 +185,7 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     let colour = ColourClassifier::fit(&samples);
     let (mut net, mut base) = (ufo::ConfusionMatrix::default(), ufo::ConfusionMatrix::default());
     for file in files.iter().filter(|p| !is_train(p)) {
-        for f in sim::record::mcap::read(file)?.iter().step_by(5) {
+        for f in file.read()?.iter().step_by(5) {
             net.add(
                 &f.image.label,
                 &segment(

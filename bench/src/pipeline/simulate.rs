@@ -87,7 +87,9 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         let path = seq_dir.join(format!("{}.mcap", s.name));
         let frames = record(simulator, &drive, seq_index as u64, &path, rellis, &bar, &mut times)?;
         if rellis {
-            sim::record::rellis::export(&out.join("rellis").join(&s.name), &frames)?;
+            // JPEG camera frames, as the dataset distributes them.
+            let dir = out.join("rellis").join(&s.name);
+            sim::record::rellis::export(&dir, &frames, sim::record::rellis::CameraFormat::Jpeg)?;
         }
         let length = drive
             .frames

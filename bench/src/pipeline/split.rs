@@ -1,7 +1,7 @@
 //! The frames of a split (training or evaluation recordings): the network's input, the frame's
 //! pseudo-labels and its exact world truth.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -9,7 +9,8 @@ use sim::BevGrid;
 use ufo::train::TrainSample;
 use ufo::voxel::ScanInput;
 
-use crate::pipeline::recordings::recordings;
+use crate::options::Split;
+use crate::pipeline::recordings::{Recording, recordings};
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::progress::bar;
 
@@ -17,6 +18,8 @@ use crate::progress::bar;
 pub struct SplitFrame {
     pub sequence: String,
     pub index: usize,
+    /// The frame's stamp, seconds (its log time in the recording).
+    pub stamp_s: f64,
     pub sample: TrainSample,
     pub exact: Option<Vec<u8>>,
     /// The exact aggregated truth (the pseudo-label aggregation with exact point labels).
@@ -25,27 +28,29 @@ pub struct SplitFrame {
     pub features_ms: f64,
 }
 
-/// Frames of the recordings whose name starts with `prefix`, every `stride`-th, with the
-/// pseudo-labels of `labels/SEQUENCE/labels.safetensors`.
+/// Frames of the recordings of `split`, every `stride`-th, with the pseudo-labels of
+/// `labels/SEQUENCE/labels.safetensors`.
 pub fn load_split(
     input: &Path,
     labels: &Path,
     seg: &ImageSegmenter,
-    prefix: &str,
+    split: Split,
     stride: usize,
 ) -> Result<(BevGrid, Vec<SplitFrame>)> {
-    let files: Vec<PathBuf> = recordings(input)?
+    let files: Vec<Recording> = recordings(input)?
         .into_iter()
-        .filter(|p| p.file_stem().is_some_and(|s| s.to_string_lossy().starts_with(prefix)))
+        .filter(|r| r.split() == Some(split))
         .collect();
-    anyhow::ensure!(!files.is_empty(), "{}: no {prefix}_* recordings", input.display());
+    anyhow::ensure!(
+        !files.is_empty(),
+        "{}: no {}_* recordings (or RELLIS-3D sequences of the split)",
+        input.display(),
+        split.prefix()
+    );
     let mut grid = None;
     let mut out = Vec::new();
     for file in files {
-        let name = file
-            .file_stem()
-            .map(|s| s.to_string_lossy().into_owned())
-            .unwrap_or_default();
+        let name = file.name.clone();
         let label_path = labels.join(&name).join("labels.safetensors");
         let (g, pseudo) = ufo::pseudo::labels::load(&label_path)
             .with_context(|| "run `ufo-bench pseudo-label` on these recordings first")?;
@@ -61,7 +66,7 @@ pub fn load_split(
             true => Some(ufo::pseudo::labels::load(&exact_path)?.1),
             false => None,
         };
-        let frames = sim::record::mcap::read(&file)?;
+        let frames = file.read()?;
         anyhow::ensure!(
             frames.len() == pseudo.len(),
             "{}: {} frames of labels for {} recorded frames",
@@ -80,6 +85,7 @@ pub fn load_split(
             out.push(SplitFrame {
                 sequence: name.clone(),
                 index: k,
+                stamp_s: f.stamp_s,
                 sample: TrainSample {
                     scan,
                     labels: p.labels.clone(),

@@ -1,6 +1,8 @@
 //! What a person reads: PNG maps and charts, Markdown tables.
 
 pub mod console;
+pub mod foxglove;
+pub mod html;
 pub mod plot;
 pub mod png;
 pub mod table;

@@ -214,3 +214,82 @@ pub fn curves(title: &str, x_label: &str, series: &[Series]) -> RgbImage {
     }
     img
 }
+
+/// The per-class IoU (%) of UFO in the paper's Table I (RELLIS-3D), class order.
+pub const PAPER_UFO_IOU: [f64; 10] = [92.2, 0.9, 23.5, 50.7, 54.3, 4.6, 11.2, 39.8, 54.6, 26.5];
+
+/// One series of a bar chart: its legend, colour and a value in [0, 1] per group (`None`: no bar).
+#[derive(Clone, Debug)]
+pub struct Bars {
+    pub name: String,
+    pub colour: [u8; 3],
+    pub values: Vec<Option<f64>>,
+}
+
+/// Grouped bars from 0 to 1 (the per-class IoU chart): one group per label, one bar per series,
+/// the value written over each bar, a legend underneath.
+pub fn bar_chart(title: &str, groups: &[String], series: &[Bars]) -> RgbImage {
+    let (left, top, plot_h) = (40u32, 30u32, 260u32);
+    let n = series.len().max(1) as u32;
+    let bar_w = 12u32;
+    let group_w = n * bar_w + 14;
+    let plot_w = group_w * groups.len().max(1) as u32;
+    let (w, h) = (left + plot_w + 20, top + plot_h + 40 + 14 * series.len() as u32);
+    let mut img = RgbImage::from_pixel(w, h, Rgb([255, 255, 255]));
+    png::draw_text(&mut img, 10, 8, title, 1, [0, 0, 0]);
+    let grey = Rgb([215, 215, 215]);
+    for k in 0..=4 {
+        let y = top + plot_h - k * plot_h / 4;
+        for x in left..left + plot_w {
+            img.put_pixel(x, y, grey);
+        }
+        png::draw_text(&mut img, 4, y.saturating_sub(4), &format!("{}%", k * 25), 1, [0, 0, 0]);
+    }
+    for (g, label) in groups.iter().enumerate() {
+        let x0 = left + g as u32 * group_w + 7;
+        for (si, s) in series.iter().enumerate() {
+            let Some(v) = s.values.get(g).copied().flatten() else {
+                continue;
+            };
+            let height = (v.clamp(0.0, 1.0) * plot_h as f64).round() as u32;
+            let x = x0 + si as u32 * bar_w;
+            for dx in 0..bar_w - 2 {
+                for dy in 0..height {
+                    img.put_pixel(x + dx, top + plot_h - dy, Rgb(s.colour));
+                }
+            }
+        }
+        png::draw_text(&mut img, x0, top + plot_h + 6, label, 1, [0, 0, 0]);
+    }
+    for (si, s) in series.iter().enumerate() {
+        let ly = top + plot_h + 24 + si as u32 * 14;
+        for x in left..left + 20 {
+            for dy in 0..6 {
+                img.put_pixel(x, ly + dy, Rgb(s.colour));
+            }
+        }
+        png::draw_text(&mut img, left + 26, ly, &s.name, 1, [0, 0, 0]);
+    }
+    img
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bar_reaches_its_height_and_stops_there() {
+        let groups = vec!["a".to_string(), "b".to_string()];
+        let series = [Bars {
+            name: "s".into(),
+            colour: [200, 0, 0],
+            values: vec![Some(0.5), None],
+        }];
+        let img = bar_chart("t", &groups, &series);
+        // Group 0, bar 0: x = 40 + 7; the plot's floor at y = 30 + 260; half height = 130 px.
+        let red = |x: u32, y: u32| img.get_pixel(x, y).0 == [200, 0, 0];
+        assert!(red(48, 290) && red(48, 161), "from the floor to half height");
+        assert!(!red(48, 159), "and no higher");
+        assert!(!(0..260).any(|dy| red(40 + 26 + 7 + 1, 290 - dy)), "no bar for None");
+    }
+}

@@ -3,10 +3,14 @@
 //!
 //! Topics (log time = simulated time): `/lidar/points` (foxglove.PointCloud: x, y, z,
 //! intensity, range, time_offset, ring, column, instance, class), `/camera/image` (RawImage
-//! rgb8), `/camera/label` (RawImage mono8, class index), `/camera/depth` (RawImage 32FC1,
-//! metres), `/camera/calibration` (CameraCalibration), `/tf` (FrameTransforms world -> base
-//! -> lidar -> camera), `/pose` (PoseInFrame, the SLAM LiDAR pose), `/pose/exact`, `/bev/truth`
-//! (Grid, uint8 class, 255 unknown, in the LiDAR frame).
+//! rgb8), `/camera/label` (RawImage mono8, class index), `/camera/label_color` (RawImage rgb8,
+//! the class in the paper's palette), `/camera/depth` (RawImage 32FC1, metres),
+//! `/camera/calibration` (CameraCalibration), `/tf` (FrameTransforms world -> base -> lidar ->
+//! camera), `/pose` (PoseInFrame, the SLAM LiDAR pose), `/pose/exact`, `/bev/truth` (Grid in the
+//! LiDAR frame: uint8 class, 255 unknown, and red, green, blue, alpha in the paper's palette).
+//!
+//! [`Recorder::results`] writes BEV layers only (`ufo-bench run`'s `results/SEQUENCE.mcap`:
+//! pseudo-labels, uncertainty, predictions, truth), to open beside the recording.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -42,10 +46,11 @@ pub enum RecordError {
 /// Bytes per point in `/lidar/points`.
 const POINT_STRIDE: u32 = 36;
 /// Topics, in writing order.
-pub const TOPICS: [&str; 9] = [
+pub const TOPICS: [&str; 10] = [
     "/lidar/points",
     "/camera/image",
     "/camera/label",
+    "/camera/label_color",
     "/camera/depth",
     "/camera/calibration",
     "/tf",
@@ -113,36 +118,135 @@ pub struct Recorder {
     path: std::path::PathBuf,
     tmp: std::path::PathBuf,
     writer: mcap::Writer<std::io::BufWriter<std::fs::File>>,
-    channels: BTreeMap<&'static str, u16>,
+    channels: BTreeMap<String, u16>,
     sequence: u32,
 }
 
+/// One value per cell of a BEV layer, our row-major order (rows along x).
+pub enum GridValues<'a> {
+    /// A class index per cell (`class`, uint8; 255 unknown).
+    Class(&'a [u8]),
+    /// A number per cell (`value`, float32).
+    Scalar(&'a [f32]),
+}
+
+/// The colour of a class in the paper's palette, transparent for unknown.
+pub fn class_rgba(class: u8) -> [u8; 4] {
+    match crate::class::Class::from_index(class) {
+        Some(c) => {
+            let [r, g, b] = c.color_rgb8();
+            [r, g, b, 255]
+        }
+        None => [0, 0, 0, 0],
+    }
+}
+
+/// A BEV layer as a foxglove.Grid in the LiDAR frame: the value and `red`, `green`, `blue`,
+/// `alpha` (uint8) per cell, so that Foxglove's 3D panel colours it with `rgba-fields`.
+/// Foxglove's grid columns run along the frame's x: ours are rows, so the cells are transposed.
+pub fn bev_grid(t: f64, g: &BevGrid, values: GridValues, rgba: impl Fn(usize) -> [u8; 4]) -> fm::Grid {
+    let (rows, cols) = (g.rows(), g.cols());
+    let (name, ty, width) = match values {
+        GridValues::Class(_) => ("class", NumericType::Uint8, 1),
+        GridValues::Scalar(_) => ("value", NumericType::Float32, 4),
+    };
+    let stride = width + 4;
+    let mut cells = vec![0u8; rows * cols * stride];
+    for r in 0..rows {
+        for col in 0..cols {
+            let ours = r * cols + col;
+            let at = (col * rows + r) * stride;
+            match values {
+                GridValues::Class(v) => cells[at] = v.get(ours).copied().unwrap_or(crate::class::UNKNOWN_LABEL),
+                GridValues::Scalar(v) => {
+                    cells[at..at + 4].copy_from_slice(&v.get(ours).copied().unwrap_or(f32::NAN).to_le_bytes())
+                }
+            }
+            cells[at + width..at + stride].copy_from_slice(&rgba(ours));
+        }
+    }
+    fm::Grid {
+        timestamp: Some(ts(t)),
+        frame_id: "lidar".into(),
+        pose: Some(fx_pose(&Pose::from_translation(Vector::new(g.x_min_m, g.y_min_m, 0.0)))),
+        column_count: rows as u32,
+        cell_size: Some(fm::Vector2 {
+            x: g.cell_size_m as f64,
+            y: g.cell_size_m as f64,
+        }),
+        row_stride: (rows * stride) as u32,
+        cell_stride: stride as u32,
+        fields: vec![
+            field(name, 0, ty),
+            field("red", width as u32, NumericType::Uint8),
+            field("green", width as u32 + 1, NumericType::Uint8),
+            field("blue", width as u32 + 2, NumericType::Uint8),
+            field("alpha", width as u32 + 3, NumericType::Uint8),
+        ],
+        data: cells.into(),
+    }
+}
+
 impl Recorder {
-    /// Starts a recording.
-    pub fn create(path: &Path) -> Result<Recorder, RecordError> {
+    /// Starts a file of BEV layers only (channels are added as [`Recorder::put_grid`] meets
+    /// their topics).
+    pub fn results(path: &Path) -> Result<Recorder, RecordError> {
         let file = path.display().to_string();
         let tmp = crate::fs::temporary_path(path);
         let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io {
             file: tmp.display().to_string(),
             source,
         })?;
-        let mut writer = mcap::WriteOptions::new()
+        let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(1)
             .profile("")
             .library("ufo-bench")
             .create(std::io::BufWriter::new(f))
-            .map_err(|source| RecordError::Mcap {
+            .map_err(|source| RecordError::Mcap { file, source })?;
+        Ok(Recorder {
+            path: path.to_path_buf(),
+            tmp,
+            writer,
+            channels: BTreeMap::new(),
+            sequence: 0,
+        })
+    }
+
+    /// Appends a grid on `topic` (its channel added on first use).
+    pub fn put_grid(&mut self, topic: &str, t: f64, grid: &fm::Grid) -> Result<(), RecordError> {
+        if !self.channels.contains_key(topic) {
+            let file = self.path.display().to_string();
+            let mcap_error = |source| RecordError::Mcap {
                 file: file.clone(),
                 source,
-            })?;
-        let mut channels = BTreeMap::new();
+            };
+            // The writer gives a schema added before its first id.
+            let schema = fm::Grid::get_schema().expect("foxglove's messages have schemas");
+            let sid = self
+                .writer
+                .add_schema(&schema.name, &schema.encoding, &schema.data)
+                .map_err(mcap_error)?;
+            let id = self
+                .writer
+                .add_channel(sid, topic, &fm::Grid::get_message_encoding(), &BTreeMap::new())
+                .map_err(mcap_error)?;
+            self.channels.insert(topic.to_string(), id);
+        }
+        self.put(topic, t, grid)
+    }
+
+    /// Starts a recording.
+    pub fn create(path: &Path) -> Result<Recorder, RecordError> {
+        let mut r = Recorder::results(path)?;
         let meta = BTreeMap::new();
+        let writer = &mut r.writer;
+        let channels = &mut r.channels;
         let mut add =
             |topic: &'static str, schema: Option<foxglove::Schema>, encoding: String| -> Result<(), mcap::McapError> {
                 let schema = schema.expect("foxglove's messages have schemas");
                 let sid = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-                channels.insert(topic, writer.add_channel(sid, topic, &encoding, &meta)?);
+                channels.insert(topic.to_string(), writer.add_channel(sid, topic, &encoding, &meta)?);
                 Ok(())
             };
         (|| {
@@ -151,7 +255,7 @@ impl Recorder {
                 fm::PointCloud::get_schema(),
                 fm::PointCloud::get_message_encoding(),
             )?;
-            for t in ["/camera/image", "/camera/label", "/camera/depth"] {
+            for t in ["/camera/image", "/camera/label", "/camera/label_color", "/camera/depth"] {
                 add(t, fm::RawImage::get_schema(), fm::RawImage::get_message_encoding())?;
             }
             add(
@@ -174,16 +278,10 @@ impl Recorder {
             add("/bev/truth", fm::Grid::get_schema(), fm::Grid::get_message_encoding())
         })()
         .map_err(|source| RecordError::Mcap {
-            file: file.clone(),
+            file: path.display().to_string(),
             source,
         })?;
-        Ok(Recorder {
-            path: path.to_path_buf(),
-            tmp,
-            writer,
-            channels,
-            sequence: 0,
-        })
+        Ok(r)
     }
 
     fn put<M: Encode>(&mut self, topic: &str, t: f64, message: &M) -> Result<(), RecordError> {
@@ -253,6 +351,8 @@ impl Recorder {
         };
         self.put("/camera/image", t, &raw("rgb8", img.width * 3, img.rgb.clone()))?;
         self.put("/camera/label", t, &raw("mono8", img.width, img.label.clone()))?;
+        let colour: Vec<u8> = img.label.iter().flat_map(|&c| class_rgba(c)[..3].to_vec()).collect();
+        self.put("/camera/label_color", t, &raw("rgb8", img.width * 3, colour))?;
         let depth: Vec<u8> = img.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
         self.put("/camera/depth", t, &raw("32FC1", img.width * 4, depth))?;
         let c = &frame.camera;
@@ -302,29 +402,9 @@ impl Recorder {
             )?;
         }
         if let Some(truth) = &frame.bev_truth {
-            // Foxglove's grid: columns along the frame's x, rows along y; ours: rows along x.
-            let g = truth.grid;
-            let (rows, cols) = (g.rows(), g.cols());
-            let mut cells = vec![0u8; rows * cols];
-            for r in 0..rows {
-                for col in 0..cols {
-                    cells[col * rows + r] = truth.labels[r * cols + col];
-                }
-            }
-            let grid = fm::Grid {
-                timestamp: Some(ts(t)),
-                frame_id: "lidar".into(),
-                pose: Some(fx_pose(&Pose::from_translation(Vector::new(g.x_min_m, g.y_min_m, 0.0)))),
-                column_count: rows as u32,
-                cell_size: Some(fm::Vector2 {
-                    x: g.cell_size_m as f64,
-                    y: g.cell_size_m as f64,
-                }),
-                row_stride: rows as u32,
-                cell_stride: 1,
-                fields: vec![field("class", 0, NumericType::Uint8)],
-                data: cells.into(),
-            };
+            let grid = bev_grid(t, &truth.grid, GridValues::Class(&truth.labels), |k| {
+                class_rgba(truth.labels[k])
+            });
             self.put("/bev/truth", t, &grid)?;
         }
         Ok(())
@@ -531,7 +611,19 @@ impl PartialFrame {
         let bev_truth = match self.grid {
             Some(g) => {
                 let rows = g.column_count as usize;
-                let cols = g.data.len().checked_div(rows).unwrap_or(0);
+                // The class field and the cell stride (1 in recordings of before the colours).
+                let stride = (g.cell_stride as usize).max(1);
+                let offset = g
+                    .fields
+                    .iter()
+                    .find(|f| f.name == "class")
+                    .map_or(0, |f| f.offset as usize);
+                if offset >= stride {
+                    return Err(format!(
+                        "{at}: /bev/truth: class field at byte {offset} of a {stride}-byte cell"
+                    ));
+                }
+                let cols = (g.data.len() / stride).checked_div(rows).unwrap_or(0);
                 let cell = g.cell_size.map_or(0.0, |c| c.x as f32);
                 let origin = g.pose.map(|p| our_pose(&p).translation).unwrap_or(Vector::ZERO);
                 let grid = BevGrid {
@@ -542,7 +634,7 @@ impl PartialFrame {
                     cell_size_m: cell,
                 };
                 grid.check().map_err(|e| format!("{at}: /bev/truth: {e}"))?;
-                if rows * cols != g.data.len() || grid.rows() != rows || grid.cols() != cols {
+                if rows * cols * stride != g.data.len() || grid.rows() != rows || grid.cols() != cols {
                     return Err(format!(
                         "{at}: /bev/truth has {} cells, not {rows} rows of {} m cells",
                         g.data.len(),
@@ -552,7 +644,7 @@ impl PartialFrame {
                 let mut labels = vec![0u8; rows * cols];
                 for r in 0..rows {
                     for c in 0..cols {
-                        labels[r * cols + c] = g.data[c * rows + r];
+                        labels[r * cols + c] = g.data[(c * rows + r) * stride + offset];
                     }
                 }
                 Some(BevTruth { grid, labels })

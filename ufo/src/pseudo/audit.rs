@@ -43,7 +43,7 @@ pub struct AuditReport {
 impl Audit {
     /// Adds one reference frame.
     pub fn add(&mut self, pseudo: &PseudoLabels, exact_aggregated: &PseudoLabels, world: &[u8]) {
-        self.vs_exact_aggregated.add(&exact_aggregated.labels, &pseudo.labels);
+        self.add_without_world(pseudo, exact_aggregated);
         self.vs_world.add(world, &pseudo.labels);
         for ((&p, &u), &w) in pseudo.labels.iter().zip(&pseudo.uncertainty).zip(world) {
             if p == UNKNOWN_LABEL || w == UNKNOWN_LABEL {
@@ -56,6 +56,12 @@ impl Audit {
             self.bin_cells[bin] += 1;
             self.bin_wrong[bin] += wrong as u64;
         }
+    }
+
+    /// Adds a frame without a world truth (recorded data, RELLIS-3D): only the comparison with
+    /// the exact aggregated truth, the aggregation of the point annotations.
+    pub fn add_without_world(&mut self, pseudo: &PseudoLabels, exact_aggregated: &PseudoLabels) {
+        self.vs_exact_aggregated.add(&exact_aggregated.labels, &pseudo.labels);
     }
 
     /// The numbers.
