@@ -16,3 +16,12 @@ pub mod pipeline;
 pub mod progress;
 pub mod report;
 pub mod sweep;
+
+/// An empty scratch folder for a unit test, unique to the test process.
+#[cfg(test)]
+pub(crate) fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("ufo-bench-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch folder");
+    dir
+}

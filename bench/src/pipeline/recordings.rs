@@ -155,8 +155,7 @@ mod tests {
 
     #[test]
     fn folders_of_rellis_sequences_and_of_mcap_files_are_found() {
-        let dir = std::env::temp_dir().join(format!("ufo-recordings-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = crate::scratch("recordings");
         for seq in ["00001", "00000"] {
             std::fs::create_dir_all(dir.join("rellis").join(seq).join("os1_cloud_node_kitti_bin")).expect("mkdir");
         }

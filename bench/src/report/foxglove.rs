@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use sim::record::mcap::{GridValues, Recorder, bev_grid, class_rgba};
+use sim::record::mcap::{GridValues, Recorder, bev_classes, bev_grid};
 use sim::{BevGrid, UNKNOWN_LABEL};
 
 use crate::pipeline::predict::Predictions;
@@ -46,11 +46,7 @@ pub fn write_results(
         for f in frames {
             let t = f.stamp_s;
             let labels = &f.sample.labels;
-            r.put_grid(
-                "/bev/pseudo_label",
-                t,
-                &bev_grid(t, grid, GridValues::Class(labels), |k| class_rgba(labels[k])),
-            )?;
+            r.put_grid("/bev/pseudo_label", t, &bev_classes(t, grid, labels))?;
             let u = &f.sample.uncertainty;
             r.put_grid(
                 "/bev/uncertainty",
@@ -60,11 +56,7 @@ pub fn write_results(
                 }),
             )?;
             if let Some(truth) = &f.exact {
-                r.put_grid(
-                    "/bev/truth",
-                    t,
-                    &bev_grid(t, grid, GridValues::Class(truth), |k| class_rgba(truth[k])),
-                )?;
+                r.put_grid("/bev/truth", t, &bev_classes(t, grid, truth))?;
             }
             for (method, predictions) in methods {
                 let Some((indices, maps)) = predictions.get(sequence) else {
@@ -73,11 +65,10 @@ pub fn write_results(
                 let Some(at) = indices.iter().position(|&i| i as usize == f.index) else {
                     continue;
                 };
-                let pred = &maps[at];
                 r.put_grid(
                     &format!("/bev/prediction/{method}"),
                     t,
-                    &bev_grid(t, grid, GridValues::Class(pred), |k| class_rgba(pred[k])),
+                    &bev_classes(t, grid, &maps[at]),
                 )?;
             }
         }

@@ -138,8 +138,7 @@ mod tests {
 
     #[test]
     fn png_images_are_inlined_and_the_page_renders_tables() {
-        let dir = std::env::temp_dir().join(format!("ufo-html-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
+        let dir = crate::scratch("html");
         std::fs::create_dir_all(dir.join("sub")).expect("mkdir");
         std::fs::write(dir.join("sub/a.png"), b"\x89PNG-bytes").expect("png");
         let md = "# T\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n![x](sub/a.png) and ![y](http://e/x.png) ![z](missing\n";

@@ -210,9 +210,7 @@ mod tests {
 
     #[test]
     fn a_failed_cell_leaves_its_error_and_no_result_and_the_merge_names_it() {
-        let dir = std::env::temp_dir().join(format!("ufo-sweep-fail-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("temp dir");
+        let dir = crate::scratch("sweep-fail");
         let file = dir.join("s.toml");
         std::fs::write(
             &file,

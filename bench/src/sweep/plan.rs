@@ -184,13 +184,6 @@ pub fn cell_index(given: Option<usize>, env: impl Fn(&str) -> Option<String>) ->
 mod tests {
     use super::*;
 
-    fn temp_dir(name: &str) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!("ufo-plan-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("temp dir");
-        dir
-    }
-
     #[test]
     fn the_index_comes_from_the_flag_then_slurm_then_kubernetes() {
         let none = |_: &str| None;
@@ -207,7 +200,7 @@ mod tests {
 
     #[test]
     fn a_planned_cell_reads_back_equal_and_a_changed_cell_loses_its_result() {
-        let dir = temp_dir("roundtrip");
+        let dir = crate::scratch("plan-roundtrip");
         let file = dir.join("s.toml");
         let sweep = |noise: &str| {
             format!(

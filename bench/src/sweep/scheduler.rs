@@ -9,19 +9,20 @@ use serde::{Deserialize, Serialize};
 
 use crate::sweep::plan::Plan;
 
-/// What one cell asks of a scheduler, and where the jobs find the harness.
+/// What one cell asks of a scheduler, and where the jobs find the harness (defaults in
+/// `Default`, shared with the command line).
 #[derive(clap::Args, Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Resources {
     /// CPU cores per cell (Slurm `--cpus-per-task`, Kubernetes `resources.cpu`); the cell's
     /// threads are set to it.
-    #[arg(long, default_value_t = 2, value_parser = crate::options::at_least_one)]
+    #[arg(long, default_value_t = Resources::default().cpus, value_parser = crate::options::at_least_one)]
     pub cpus: usize,
     /// Memory per cell, GiB (a cell of the CI scenario peaks at 1.5 GiB).
-    #[arg(long, default_value_t = 8, value_parser = crate::options::at_least_one)]
+    #[arg(long, default_value_t = Resources::default().mem_gib, value_parser = crate::options::at_least_one)]
     pub mem_gib: usize,
     /// Wall-clock limit per cell, Slurm's `HH:MM:SS` (a default-scenario cell takes about 20
     /// minutes on 2 cores).
-    #[arg(long, default_value = "04:00:00", value_parser = slurm_time)]
+    #[arg(long, default_value_t = Resources::default().time_limit, value_parser = slurm_time)]
     pub time_limit: String,
     /// Slurm partition (the cluster's default when left out).
     #[arg(long)]
@@ -31,11 +32,11 @@ pub struct Resources {
     pub exe: Option<String>,
     /// Container image of the Kubernetes pods: `ufo-bench` on its PATH and Mesa's Vulkan driver
     /// (Debian's `mesa-vulkan-drivers`) for the camera.
-    #[arg(long, default_value = "ufo-bench:latest")]
+    #[arg(long, default_value_t = Resources::default().image)]
     pub image: String,
     /// PersistentVolumeClaim (ReadWriteMany) holding the plan folder at its root, mounted at
     /// `/sweep` in every pod.
-    #[arg(long, default_value = "ufo-sweep")]
+    #[arg(long, default_value_t = Resources::default().claim)]
     pub claim: String,
 }
 

@@ -141,6 +141,13 @@ pub fn class_rgba(class: u8) -> [u8; 4] {
     }
 }
 
+/// A class layer (`class`, uint8, 255 unknown) coloured in the paper's palette, as [`bev_grid`].
+pub fn bev_classes(t: f64, g: &BevGrid, classes: &[u8]) -> fm::Grid {
+    bev_grid(t, g, GridValues::Class(classes), |k| {
+        class_rgba(classes.get(k).copied().unwrap_or(crate::class::UNKNOWN_LABEL))
+    })
+}
+
 /// A BEV layer as a foxglove.Grid in the LiDAR frame: the value and `red`, `green`, `blue`,
 /// `alpha` (uint8) per cell, so that Foxglove's 3D panel colours it with `rgba-fields`.
 /// Foxglove's grid columns run along the frame's x: ours are rows, so the cells are transposed.
@@ -215,72 +222,43 @@ impl Recorder {
 
     /// Appends a grid on `topic` (its channel added on first use).
     pub fn put_grid(&mut self, topic: &str, t: f64, grid: &fm::Grid) -> Result<(), RecordError> {
-        if !self.channels.contains_key(topic) {
-            let file = self.path.display().to_string();
-            let mcap_error = |source| RecordError::Mcap {
-                file: file.clone(),
-                source,
-            };
-            // The writer gives a schema added before its first id.
-            let schema = fm::Grid::get_schema().expect("foxglove's messages have schemas");
-            let sid = self
-                .writer
-                .add_schema(&schema.name, &schema.encoding, &schema.data)
-                .map_err(mcap_error)?;
-            let id = self
-                .writer
-                .add_channel(sid, topic, &fm::Grid::get_message_encoding(), &BTreeMap::new())
-                .map_err(mcap_error)?;
-            self.channels.insert(topic.to_string(), id);
-        }
         self.put(topic, t, grid)
+    }
+
+    /// Adds the channel of `topic` with the schema of `M` (the writer reuses a schema added
+    /// before).
+    fn add_channel<M: Encode>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        let mcap_error = |source| RecordError::Mcap {
+            file: self.path.display().to_string(),
+            source,
+        };
+        let schema = M::get_schema().expect("foxglove's messages have schemas");
+        let sid = self
+            .writer
+            .add_schema(&schema.name, &schema.encoding, &schema.data)
+            .map_err(mcap_error)?;
+        let id = self
+            .writer
+            .add_channel(sid, topic, &M::get_message_encoding(), &BTreeMap::new())
+            .map_err(mcap_error)?;
+        self.channels.insert(topic.to_string(), id);
+        Ok(id)
     }
 
     /// Starts a recording.
     pub fn create(path: &Path) -> Result<Recorder, RecordError> {
+        // Every topic's channel up front, in writing order, whether or not it gets messages.
         let mut r = Recorder::results(path)?;
-        let meta = BTreeMap::new();
-        let writer = &mut r.writer;
-        let channels = &mut r.channels;
-        let mut add =
-            |topic: &'static str, schema: Option<foxglove::Schema>, encoding: String| -> Result<(), mcap::McapError> {
-                let schema = schema.expect("foxglove's messages have schemas");
-                let sid = writer.add_schema(&schema.name, &schema.encoding, &schema.data)?;
-                channels.insert(topic.to_string(), writer.add_channel(sid, topic, &encoding, &meta)?);
-                Ok(())
-            };
-        (|| {
-            add(
-                "/lidar/points",
-                fm::PointCloud::get_schema(),
-                fm::PointCloud::get_message_encoding(),
-            )?;
-            for t in ["/camera/image", "/camera/label", "/camera/label_color", "/camera/depth"] {
-                add(t, fm::RawImage::get_schema(), fm::RawImage::get_message_encoding())?;
-            }
-            add(
-                "/camera/calibration",
-                fm::CameraCalibration::get_schema(),
-                fm::CameraCalibration::get_message_encoding(),
-            )?;
-            add(
-                "/tf",
-                fm::FrameTransforms::get_schema(),
-                fm::FrameTransforms::get_message_encoding(),
-            )?;
-            for t in ["/pose", "/pose/exact"] {
-                add(
-                    t,
-                    fm::PoseInFrame::get_schema(),
-                    fm::PoseInFrame::get_message_encoding(),
-                )?;
-            }
-            add("/bev/truth", fm::Grid::get_schema(), fm::Grid::get_message_encoding())
-        })()
-        .map_err(|source| RecordError::Mcap {
-            file: path.display().to_string(),
-            source,
-        })?;
+        r.add_channel::<fm::PointCloud>("/lidar/points")?;
+        for t in ["/camera/image", "/camera/label", "/camera/label_color", "/camera/depth"] {
+            r.add_channel::<fm::RawImage>(t)?;
+        }
+        r.add_channel::<fm::CameraCalibration>("/camera/calibration")?;
+        r.add_channel::<fm::FrameTransforms>("/tf")?;
+        for t in ["/pose", "/pose/exact"] {
+            r.add_channel::<fm::PoseInFrame>(t)?;
+        }
+        r.add_channel::<fm::Grid>("/bev/truth")?;
         Ok(r)
     }
 
@@ -290,9 +268,13 @@ impl Recorder {
             file: self.path.display().to_string(),
             message: format!("encoding {topic}: {e}"),
         })?;
+        let channel_id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => self.add_channel::<M>(topic)?,
+        };
         let ns = (t * 1e9).round().max(0.0) as u64;
         let header = mcap::records::MessageHeader {
-            channel_id: self.channels[topic],
+            channel_id,
             sequence: self.sequence,
             log_time: ns,
             publish_time: ns,
@@ -351,7 +333,14 @@ impl Recorder {
         };
         self.put("/camera/image", t, &raw("rgb8", img.width * 3, img.rgb.clone()))?;
         self.put("/camera/label", t, &raw("mono8", img.width, img.label.clone()))?;
-        let colour: Vec<u8> = img.label.iter().flat_map(|&c| class_rgba(c)[..3].to_vec()).collect();
+        let colour: Vec<u8> = img
+            .label
+            .iter()
+            .flat_map(|&c| {
+                let [r, g, b, _] = class_rgba(c);
+                [r, g, b]
+            })
+            .collect();
         self.put("/camera/label_color", t, &raw("rgb8", img.width * 3, colour))?;
         let depth: Vec<u8> = img.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
         self.put("/camera/depth", t, &raw("32FC1", img.width * 4, depth))?;
@@ -402,10 +391,7 @@ impl Recorder {
             )?;
         }
         if let Some(truth) = &frame.bev_truth {
-            let grid = bev_grid(t, &truth.grid, GridValues::Class(&truth.labels), |k| {
-                class_rgba(truth.labels[k])
-            });
-            self.put("/bev/truth", t, &grid)?;
+            self.put("/bev/truth", t, &bev_classes(t, &truth.grid, &truth.labels))?;
         }
         Ok(())
     }

@@ -232,6 +232,19 @@ fn stem(path: &Path) -> String {
         .unwrap_or_default()
 }
 
+/// The 12 numbers of the first line of `calib.txt` that starts with one of `keys`; `missing`
+/// says what else was looked for when there is no `calib.txt`.
+fn calib_row(dir: &Path, keys: &[&str], missing: &str) -> Result<[f32; 12], RecordError> {
+    let path = find(dir, "calib.txt")
+        .ok_or_else(|| content(dir, format!("no {missing} nor calib.txt (here or in ../calibration/)")))?;
+    let text = read_text(&path)?;
+    let line = keys
+        .iter()
+        .find_map(|key| text.lines().find_map(|l| l.trim().strip_prefix(key)))
+        .ok_or_else(|| content(&path, format!("no '{}' line", keys.join("' or '"))))?;
+    numbers::<12>(&path, line)
+}
+
 /// The pinhole intrinsics `fx fy cx cy`: `camera_info.txt`, else the `P` of `calib.txt`.
 fn intrinsics(dir: &Path) -> Result<[f32; 4], RecordError> {
     if let Some(path) = find(dir, "camera_info.txt") {
@@ -239,18 +252,7 @@ fn intrinsics(dir: &Path) -> Result<[f32; 4], RecordError> {
         let line = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
         return numbers::<4>(&path, line.trim());
     }
-    let path = find(dir, "calib.txt").ok_or_else(|| {
-        content(
-            dir,
-            "no camera intrinsics: neither camera_info.txt nor calib.txt (here or in ../calibration/)".into(),
-        )
-    })?;
-    let text = read_text(&path)?;
-    let line = ["P:", "P0:", "P2:"]
-        .iter()
-        .find_map(|key| text.lines().find_map(|l| l.trim().strip_prefix(key)))
-        .ok_or_else(|| content(&path, "no 'P:' (or 'P0:', 'P2:') line".into()))?;
-    let p = numbers::<12>(&path, line)?;
+    let p = calib_row(dir, &["P:", "P0:", "P2:"], "camera intrinsics: neither camera_info.txt")?;
     Ok([p[0], p[5], p[2], p[6]])
 }
 
@@ -260,18 +262,8 @@ fn lidar_from_optical(dir: &Path) -> Result<Pose, RecordError> {
     if let Some(path) = find(dir, "transforms.yaml") {
         return transform_yaml(&path, &read_text(&path)?);
     }
-    let path = find(dir, "calib.txt").ok_or_else(|| {
-        content(
-            dir,
-            "no LiDAR-camera transform: neither transforms.yaml nor calib.txt (here or in ../calibration/)".into(),
-        )
-    })?;
-    let text = read_text(&path)?;
-    let line = text
-        .lines()
-        .find_map(|l| l.trim().strip_prefix("Tr:"))
-        .ok_or_else(|| content(&path, "no 'Tr:' line".into()))?;
-    Ok(from_rows_3x4(&numbers::<12>(&path, line)?).inverse())
+    let tr = calib_row(dir, &["Tr:"], "LiDAR-camera transform: neither transforms.yaml")?;
+    Ok(from_rows_3x4(&tr).inverse())
 }
 
 /// `os1_cloud_node-pylon_camera_node: {q: {w, x, y, z}, t: {x, y, z}}` of RELLIS-3D's
