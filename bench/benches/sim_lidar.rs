@@ -3,7 +3,7 @@
 //! threads so figures mean "2 cores".
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use parry3d::math::{Pose, Rot3, Vector};
+use parry3d::math::Pose;
 use parry3d::query::Ray;
 use rayon::prelude::*;
 use sim::sensor::lidar::scan::cast_scan;
@@ -14,18 +14,13 @@ fn forest() -> (World, LidarModel, Pose) {
     let scenario = Scenario::load(&path).expect("forest scenario");
     let world = World::generate(&scenario.spec.world);
     let model = LidarModel::from_spec(&scenario.spec.sensors.lidar, scenario.spec.drive.frame_rate_hz);
-    let road = &world.roads[0];
-    // Off the grid lines: parry's heightfield cast misses rays whose origin lies exactly on
-    // one (see the note in `terrain_raycast.rs`), and the comparison should measure speed.
-    let (a, b) = (road.centreline[0], road.centreline[1]);
-    let a = [a[0] + 0.013, a[1] + 0.027];
-    let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
-    let z = world.height_at_clamped(a[0], a[1]) + model.base_from_lidar.translation.z;
-    (
-        world,
-        model,
-        Pose::from_parts(Vector::new(a[0], a[1], z), Rot3::from_rotation_z(yaw)),
-    )
+    // The pose of `ufo-bench scan scenarios/forest.toml` (the first road sample, nudged off
+    // the grid lines, where parry's heightfield cast misses rays: see `raycast/terrain.rs`), so
+    // that its `--rays` and `--hits` are this bench's rays for `bench/peers/lidar_embree.py`.
+    let pose = world
+        .pose_on_road(0, model.base_from_lidar.translation.z)
+        .expect("the forest has a road");
+    (world, model, pose)
 }
 
 fn lidar(c: &mut Criterion) {

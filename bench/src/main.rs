@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use bench::options::{
-    CropArg, PresetArg, Protocol, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, unit_interval,
+    CropArg, PresetArg, Protocol, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, positive_m, unit_interval,
 };
 use bench::pipeline::segmenter::ImageSegmenter;
 use bench::pipeline::{ablate, predict, pseudo, run, simulate, split, train};
@@ -54,6 +54,16 @@ enum Command {
         /// Output folder; default `runs/NAME/world`.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Also write the whole world as a triangle mesh (binary PLY with a class, an instance
+        /// and a colour per face; MeshLab, Blender, trimesh and Open3D read it).
+        #[arg(long)]
+        mesh: Option<PathBuf>,
+        /// Simulated time the mesh's actors are placed at, seconds.
+        #[arg(long, default_value_t = 0.0, requires = "mesh")]
+        mesh_time_s: f64,
+        /// Largest distance of a tessellated face from its curved primitive, metres.
+        #[arg(long, default_value_t = sim::world::mesh::DEFAULT_TOLERANCE_M, value_parser = positive_m, requires = "mesh")]
+        mesh_tolerance_m: f32,
     },
     /// One LiDAR scan and one camera frame from a pose on the road: RGB, label and depth
     /// images, the scan projected into the image, the scan from above.
@@ -66,6 +76,15 @@ enum Command {
         /// Where along the first road to stand, metres of arc length.
         #[arg(long, default_value_t = 0.0)]
         at_m: f32,
+        /// Also write the scan's rays, world frame: float32 array (rays, 7) of origin x y z,
+        /// unit direction x y z and maximum range, in scan order (column * beams + ring).
+        #[arg(long)]
+        rays: Option<PathBuf>,
+        /// Also write the scan's geometric hits (no noise or dropout) in the same order: a
+        /// record array of `range_m` (float32, inf: no hit), `class` (uint8, 255: no hit) and
+        /// `instance` (uint32).
+        #[arg(long)]
+        hits: Option<PathBuf>,
     },
     /// Drive and record every sequence of a scenario: MCAP files (Foxglove schemas), and the
     /// RELLIS-3D layout with --rellis.
@@ -351,16 +370,37 @@ fn dispatch(command: Command) -> Result<()> {
             println!("ablation.md and ablation.json in {}", out.display());
         }
         Command::Sweep(args) => sweep_command(args)?,
-        Command::World { scenario, out } => {
+        Command::World {
+            scenario,
+            out,
+            mesh,
+            mesh_time_s,
+            mesh_tolerance_m,
+        } => {
             let scenario = load(&scenario)?;
             let out = out_or(out, &scenario, "world");
-            let (_, summary) = inspect::world::run(&scenario, &out)?;
+            let (world, summary) = inspect::world::run(&scenario, &out)?;
             console::print_world(&summary, &out);
+            if let Some(path) = mesh {
+                let faces = inspect::world::save_mesh(&scenario, &world, &path, mesh_time_s, mesh_tolerance_m)?;
+                println!(
+                    "mesh: {faces} faces (curved primitives within {} mm) in {}",
+                    mesh_tolerance_m * 1e3,
+                    path.display()
+                );
+            }
         }
-        Command::Scan { scenario, out, at_m } => {
+        Command::Scan {
+            scenario,
+            out,
+            at_m,
+            rays,
+            hits,
+        } => {
             let scenario = load(&scenario)?;
             let out = out_or(out, &scenario, "scan");
-            let summary = inspect::scan::run(&scenario, &out, at_m)?;
+            let export = inspect::scan::Export { rays, hits };
+            let summary = inspect::scan::run(&scenario, &out, at_m, &export)?;
             console::print_scan(&summary, &out);
         }
         Command::Simulate { scenario, out, rellis } => {

@@ -120,6 +120,15 @@ pub fn at_least_one(s: &str) -> Result<usize, String> {
     }
 }
 
+/// Parses a length above 0 (metres).
+pub fn positive_m(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v > 0.0 && v.is_finite() => Ok(v),
+        Ok(v) => Err(format!("{v} is not a length above 0")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
 /// Parses a share in [0, 1].
 pub fn unit_interval(s: &str) -> Result<f32, String> {
     match s.parse::<f32>() {

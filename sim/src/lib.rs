@@ -35,7 +35,7 @@ pub use grid::GridSpec;
 pub use scenario::{Scenario, ScenarioError, ScenarioSpec};
 pub use sensor::camera::{CameraError, CameraFrame, CameraModel, CameraRenderer};
 pub use sensor::lidar::{LidarModel, LidarPoint, Scan};
-pub use world::{ActorAt, Object, ObjectKind, World, WorldHit};
+pub use world::{ActorAt, Object, ObjectKind, World, WorldHit, WorldMesh};
 
 /// Re-exported so users of the world speak the same geometry types.
 pub use parry3d;

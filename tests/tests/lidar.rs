@@ -255,16 +255,28 @@ mod model {
 
     #[test]
     fn column_candidates_hit_what_the_bvh_hits() {
-        // A tilted, moving LiDAR among many objects: the per-column candidate lists must give
-        // exactly the hits of the plain per-ray cast through parry's BVH.
+        // A tilted and an upright LiDAR, moving among many objects: the per-column candidate
+        // lists and the terrain walks chained from ring to ring must give exactly the hits of
+        // the plain per-ray cast through parry's BVH (upright, every ring's walk is chained).
         let world = World::generate(&Scenario::embedded_default().spec.world);
         let model = os1().noiseless();
         let road = &world.roads[0];
-        let a = road.centreline[200];
-        let base = Vector::new(a[0] + 0.003, a[1] + 0.002, world.height_at_clamped(a[0], a[1]) + 1.9);
-        let tilt = Rot3::from_rotation_z(0.8) * Rot3::from_rotation_y(0.1) * Rot3::from_rotation_x(-0.07);
-        let at = move |t: f64| Pose::from_parts(base + Vector::new(5.0 * t as f32, 2.0 * t as f32, 0.0), tilt);
-        let scan = cast_scan(&world, &model, &at, 0.0, 1);
+        for (k, tilt) in [
+            (
+                200,
+                Rot3::from_rotation_z(0.8) * Rot3::from_rotation_y(0.1) * Rot3::from_rotation_x(-0.07),
+            ),
+            (600, Rot3::from_rotation_z(-2.1)),
+        ] {
+            let a = road.centreline[k];
+            let base = Vector::new(a[0] + 0.003, a[1] + 0.002, world.height_at_clamped(a[0], a[1]) + 1.9);
+            let at = move |t: f64| Pose::from_parts(base + Vector::new(5.0 * t as f32, 2.0 * t as f32, 0.0), tilt);
+            scan_equals_per_ray_casts(&world, &model, &at);
+        }
+    }
+
+    fn scan_equals_per_ray_casts(world: &World, model: &LidarModel, at: &(dyn Fn(f64) -> Pose + Sync)) {
+        let scan = cast_scan(world, model, at, 0.0, 1);
         let mut objects = 0;
         for p in &scan.points {
             let pose = at(p.time_offset_s as f64);

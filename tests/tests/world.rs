@@ -336,3 +336,71 @@ fn an_actor_moves_and_is_dynamic() {
     assert_eq!(hit.class, Class::Dynamic);
     assert_eq!(hit.instance_id, a.object.instance_id);
 }
+
+/// Nearest hit of a ray on a triangle soup (Moller-Trumbore, both faces), brute force.
+fn mesh_hit(mesh: &sim::WorldMesh, ray: &Ray, max_t: f32) -> Option<(f32, usize)> {
+    let v = |i: u32| Vector::from_array(mesh.positions[i as usize]);
+    let mut best: Option<(f32, usize)> = None;
+    for (k, t) in mesh.triangles.iter().enumerate() {
+        let (a, b, c) = (v(t[0]), v(t[1]), v(t[2]));
+        let (e1, e2) = (b - a, c - a);
+        let p = ray.dir.cross(e2);
+        let det = e1.dot(p);
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        let s = ray.origin - a;
+        let u = s.dot(p) / det;
+        let q = s.cross(e1);
+        let w = ray.dir.dot(q) / det;
+        if u < 0.0 || w < 0.0 || u + w > 1.0 {
+            continue;
+        }
+        let d = e2.dot(q) / det;
+        if d >= 0.0 && d <= max_t && best.is_none_or(|b| d < b.0) {
+            best = Some((d, k));
+        }
+    }
+    best
+}
+
+#[test]
+fn the_world_mesh_is_what_the_lidar_sees() {
+    // The CI world as triangles (terrain exact, curved primitives within 2 mm), and rays of a
+    // scan from the road: a brute-force cast through the mesh meets what the project's caster
+    // meets, within the tessellation's allowance, with the class of the face hit.
+    use sim::sensor::lidar::scan::cast_hits;
+    let world = ci_world();
+    let mesh = world.triangle_mesh(0.0, sim::world::mesh::DEFAULT_TOLERANCE_M);
+    assert_eq!(mesh.triangles.len(), mesh.class.len());
+    let g = world.grid;
+    assert!(
+        mesh.triangles.len() > 2 * (g.nx - 1) * (g.ny - 1),
+        "objects beside the terrain"
+    );
+    let model = sim::LidarModel::from_spec(&Scenario::embedded_ci().spec.sensors.lidar, 10.0).noiseless();
+    let pose = world.pose_on_road(3, 1.9).expect("a road");
+    let hits = cast_hits(&world, &model, &pose, 0.0);
+    let (mut same, mut close, mut both, mut same_class, mut compared) = (0, 0, 0, 0, 0);
+    for column in (0..model.columns).step_by(16) {
+        for ring in (0..model.beams).step_by(3) {
+            let ray = Ray::new(pose.translation, pose.rotation * model.ray_dir(ring, column));
+            let ours = hits[column * model.beams + ring];
+            let theirs = mesh_hit(&mesh, &ray, model.max_range_m);
+            compared += 1;
+            same += (ours.is_some() == theirs.is_some()) as usize;
+            if let (Some(a), Some((t, k))) = (ours, theirs) {
+                both += 1;
+                close += ((a.distance_m - t).abs() <= 0.01) as usize;
+                same_class += (a.class.index() == mesh.class[k]) as usize;
+            }
+        }
+    }
+    assert!(both > compared / 3, "{both} of {compared} rays hit");
+    assert!(
+        same * 1000 >= compared * 998,
+        "hit or miss agrees on {same} of {compared}"
+    );
+    assert!(close * 100 >= both * 98, "range within 1 cm on {close} of {both}");
+    assert!(same_class * 100 >= both * 95, "class agrees on {same_class} of {both}");
+}

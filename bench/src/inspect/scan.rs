@@ -1,16 +1,17 @@
 //! One LiDAR scan and one camera frame from a pose on the road, written as
 //! images a person can check by eye.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
 use serde::Serialize;
-use sim::sensor::lidar::scan::{cast_scan, class_histogram};
+use sim::parry3d::math::Pose;
+use sim::sensor::lidar::scan::{cast_hits, cast_scan, class_histogram};
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
 
-use crate::report::png;
+use crate::report::{npy, png};
 
 /// What `scan` reports (also `scan.json`).
 #[derive(Debug, Serialize)]
@@ -28,7 +29,14 @@ pub struct ScanSummary {
     pub lidar_pose_xyz_m: [f32; 3],
 }
 
-pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
+/// Optional arrays `scan` also writes (see the command's help).
+#[derive(Debug, Default)]
+pub struct Export {
+    pub rays: Option<PathBuf>,
+    pub hits: Option<PathBuf>,
+}
+
+pub fn run(scenario: &Scenario, out: &Path, s_m: f32, export: &Export) -> Result<ScanSummary> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let spec = &scenario.spec;
     eprintln!("generating world of scenario '{}'...", scenario.name);
@@ -48,6 +56,7 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     let start = Instant::now();
     let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);
     let lidar_ms = start.elapsed().as_secs_f64() * 1e3;
+    write_arrays(&world, &lidar, &pose, export)?;
     let mut renderer = CameraRenderer::new(
         &world,
         &camera,
@@ -144,6 +153,60 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32) -> Result<ScanSummary> {
     };
     png::write_atomic(&out.join("scan.json"), &serde_json::to_string_pretty(&summary)?)?;
     Ok(summary)
+}
+
+/// The rays of a scan from a still pose, and their geometric hits, as `.npy` files.
+fn write_arrays(world: &World, lidar: &LidarModel, pose: &Pose, export: &Export) -> Result<()> {
+    let parent = |p: &Path| -> Result<()> {
+        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        }
+        Ok(())
+    };
+    if let Some(path) = &export.rays {
+        parent(path)?;
+        let mut data = Vec::with_capacity(lidar.rays() * 7);
+        for column in 0..lidar.columns {
+            for ring in 0..lidar.beams {
+                let d = pose.rotation * lidar.ray_dir(ring, column);
+                data.extend_from_slice(&pose.translation.to_array());
+                data.extend_from_slice(&d.to_array());
+                data.push(lidar.max_range_m);
+            }
+        }
+        npy::save(path, &npy::f32_array(&[lidar.rays(), 7], &data))?;
+    }
+    if let Some(path) = &export.hits {
+        parent(path)?;
+        let hits = cast_hits(world, lidar, pose, 0.0);
+        let fields = [
+            npy::Field {
+                name: "range_m",
+                dtype: "<f4",
+                size: 4,
+            },
+            npy::Field {
+                name: "class",
+                dtype: "|u1",
+                size: 1,
+            },
+            npy::Field {
+                name: "instance",
+                dtype: "<u4",
+                size: 4,
+            },
+        ];
+        let bytes = npy::record_array(&fields, hits.len(), |i, out| {
+            let (range, class, instance) = hits[i].map_or((f32::INFINITY, sim::UNKNOWN_LABEL, 0), |h| {
+                (h.distance_m, h.class.index(), h.instance_id)
+            });
+            out.extend_from_slice(&range.to_le_bytes());
+            out.push(class);
+            out.extend_from_slice(&instance.to_le_bytes());
+        });
+        npy::save(path, &bytes)?;
+    }
+    Ok(())
 }
 
 /// Returns seen from above: `range_m` around the sensor, `px_per_m` pixels a metre, forward up.

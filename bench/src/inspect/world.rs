@@ -125,3 +125,26 @@ fn summarise(scenario: &Scenario, world: &World, generate_s: f64) -> WorldSummar
         road_length_m: world.roads.iter().map(|r| r.length_m()).sum(),
     }
 }
+
+/// Writes the world as a PLY mesh (see [`sim::world::mesh`]); returns the face count.
+pub fn save_mesh(scenario: &Scenario, world: &World, path: &Path, time_s: f64, tolerance_m: f32) -> Result<usize> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mesh = world.triangle_mesh(time_s, tolerance_m);
+    let comments = vec![
+        format!(
+            "ufo-bench world mesh: scenario '{}', world seed {}, actors at t = {time_s} s",
+            scenario.name, scenario.spec.world.seed
+        ),
+        "frame: world, metres, z up; terrain exact (full resolution), curved primitives tessellated".into(),
+        format!("tolerance_m {tolerance_m}: every curved face within this of its true surface"),
+        format!(
+            "face class: {} (index into this list); instance 0: terrain",
+            Class::ALL.map(|c| c.name()).join(" ")
+        ),
+    ];
+    mesh.save_ply(path, &comments)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(mesh.faces())
+}

@@ -3,6 +3,7 @@
 pub mod console;
 pub mod foxglove;
 pub mod html;
+pub mod npy;
 pub mod plot;
 pub mod png;
 pub mod table;

@@ -15,7 +15,9 @@ pub struct PrimitiveGrid {
     origin: [f32; 2],
     nx: usize,
     ny: usize,
-    buckets: Vec<Vec<u32>>,
+    /// Bucket b holds `leaves[starts[b]..starts[b + 1]]` (one allocation for all buckets).
+    starts: Vec<u32>,
+    leaves: Vec<u32>,
 }
 
 /// A primitive a column's rays may hit: its box and its distance along the column's azimuth.
@@ -27,6 +29,16 @@ pub struct Candidate {
     pub leaf: u32,
     /// Highest box top of this and every later candidate: a rising ray above it is done.
     pub zmax_from_here: f32,
+}
+
+/// A ray as the candidates of its column see it: the column's unit horizontal line `u`, the
+/// ray's run along it per metre of ray (`h`, above 0), and how far along it the ray's origin
+/// lies from the origin the candidates were gathered from.
+#[derive(Clone, Copy, Debug)]
+pub struct CandidateRay {
+    pub u: [f32; 2],
+    pub h: f32,
+    pub s_offset_m: f32,
 }
 
 /// Per-thread scratch of candidate gathering.
@@ -51,17 +63,24 @@ impl PrimitiveGrid {
                 }
             }
         }
+        let mut starts = Vec::with_capacity(buckets.len() + 1);
+        starts.push(0u32);
+        for b in &buckets {
+            starts.push(starts.last().copied().unwrap_or(0) + b.len() as u32);
+        }
         PrimitiveGrid {
             origin: min,
             nx,
             ny,
-            buckets,
+            starts,
+            leaves: buckets.concat(),
         }
     }
 
-    /// Gathers, sorted by `s0`, every primitive whose box may meet a ray from `origin` whose
-    /// horizontal part runs along the unit `u` and strays from it by at most
-    /// `lateral_per_m` metres per metre, up to `max_s_m` along `u`.
+    /// Gathers, sorted by `s0`, every primitive whose box may meet a ray from within `pad_m`
+    /// (horizontally) of `origin` whose horizontal part runs along the unit `u` and strays from
+    /// it by at most `lateral_per_m` metres per metre, up to `max_s_m` along `u`.
+    #[allow(clippy::too_many_arguments)]
     pub fn gather(
         &self,
         aabbs: &[Aabb],
@@ -69,6 +88,7 @@ impl PrimitiveGrid {
         u: [f32; 2],
         lateral_per_m: f32,
         max_s_m: f32,
+        pad_m: f32,
         scratch: &mut ColumnScratch,
     ) {
         if scratch.stamps.len() != aabbs.len() {
@@ -84,21 +104,33 @@ impl PrimitiveGrid {
         scratch.candidates.clear();
         let step = CELL_M * 0.5;
         let steps = (max_s_m / step).ceil() as usize + 1;
+        // [x0, x1, y0, y1] of the previous step's window (none yet).
+        let mut window_done = [1, 0, 1, 0];
         for k in 0..=steps {
             let s = (k as f32 * step).min(max_s_m);
             let (px, py) = (origin.x + u[0] * s, origin.y + u[1] * s);
             // Half a step along the line either way, plus the lateral spread.
-            let r = step * 0.5 + lateral_per_m * s + 1e-3;
-            let x0 = ((px - r - self.origin[0]) / CELL_M).floor().max(0.0) as usize;
-            let y0 = ((py - r - self.origin[1]) / CELL_M).floor().max(0.0) as usize;
-            let x1 = (((px + r - self.origin[0]) / CELL_M).floor().max(0.0) as usize).min(self.nx - 1);
-            let y1 = (((py + r - self.origin[1]) / CELL_M).floor().max(0.0) as usize).min(self.ny - 1);
+            let r = step * 0.5 + lateral_per_m * s + pad_m + 1e-3;
+            // Truncation after the clamp at 0 is the floor here (and no libm call).
+            let x0 = ((px - r - self.origin[0]) / CELL_M).max(0.0) as usize;
+            let y0 = ((py - r - self.origin[1]) / CELL_M).max(0.0) as usize;
+            let x1 = (((px + r - self.origin[0]) / CELL_M).max(0.0) as usize).min(self.nx - 1);
+            let y1 = (((py + r - self.origin[1]) / CELL_M).max(0.0) as usize).min(self.ny - 1);
             if x0 > x1 || y0 > y1 {
                 continue;
             }
+            let window = [x0, x1, y0, y1];
             for by in y0..=y1 {
                 for bx in x0..=x1 {
-                    for &leaf in &self.buckets[by * self.nx + bx] {
+                    // The previous window's buckets are done (the stamps would skip their
+                    // entries one by one).
+                    if (window_done[0]..=window_done[1]).contains(&bx)
+                        && (window_done[2]..=window_done[3]).contains(&by)
+                    {
+                        continue;
+                    }
+                    let bucket = by * self.nx + bx;
+                    for &leaf in &self.leaves[self.starts[bucket] as usize..self.starts[bucket + 1] as usize] {
                         let stamp = &mut scratch.stamps[leaf as usize];
                         if *stamp == generation {
                             continue;
@@ -119,6 +151,7 @@ impl PrimitiveGrid {
                     }
                 }
             }
+            window_done = window;
         }
         scratch
             .candidates

@@ -11,7 +11,7 @@ use rayon::prelude::*;
 
 use crate::class::Class;
 use crate::grid::GridSpec;
-use crate::raycast::object_grid::{Candidate, ColumnScratch, PrimitiveGrid};
+use crate::raycast::object_grid::{Candidate, CandidateRay, ColumnScratch, PrimitiveGrid};
 use crate::raycast::primitive::Primitive;
 use crate::raycast::terrain::TerrainRaycaster;
 use crate::rng::{Stream, stream};
@@ -22,6 +22,27 @@ use crate::world::place::{Site, place_all};
 use crate::world::puddle;
 use crate::world::road::{self, Road, RoadField};
 use crate::world::terrain::{self, ROAD_BLEND_M};
+
+/// Where a ray's walk through a column's candidates stands: the nearest object hit so far
+/// (primitive and normal) and its distance (or the limit), and the next candidate to test.
+struct CandidateWalk {
+    best_t: f32,
+    best: Option<(u32, Vector)>,
+    next: usize,
+}
+
+/// Whether a ray (origin, 1 / direction per axis, finite) meets a box within `[0, max_t]` (an
+/// origin inside counts): the slab test, branch-free. parry's `Aabb` cast answers the same
+/// but computes the entry normal and handles the general case on the way.
+#[inline]
+fn slab_hit(aabb: &Aabb, origin: Vector, inv: Vector, max_t: f32) -> bool {
+    let a = (aabb.mins - origin) * inv;
+    let b = (aabb.maxs - origin) * inv;
+    let (near, far) = (a.min(b), a.max(b));
+    let t0 = near.max_element().max(0.0);
+    let t1 = far.min_element().min(max_t);
+    t0 <= t1
+}
 
 /// A generated world. Fields are public; build one with [`World::generate`].
 pub struct World {
@@ -339,68 +360,138 @@ impl World {
         u: [f32; 2],
         lateral_per_m: f32,
         max_s_m: f32,
+        pad_m: f32,
         scratch: &mut ColumnScratch,
     ) {
         self.primitive_grid
-            .gather(&self.primitive_aabbs, origin, u, lateral_per_m, max_s_m, scratch);
+            .gather(&self.primitive_aabbs, origin, u, lateral_per_m, max_s_m, pad_m, scratch);
     }
 
     /// As [`World::cast_ray_with`], with the objects taken from a column's candidates (which
-    /// must come from [`World::gather_column`] for this ray's column). Same hits, fewer tests.
+    /// must come from [`World::gather_column`] for this ray's column), for a ray known not to
+    /// meet the terrain before `terrain_from_m` (0 when nothing is known). Same hits, fewer
+    /// tests. Also returns how far along the ray it is now known to stay above the terrain.
+    ///
+    /// The candidates that start before `terrain_from_m` are tested first: when one of them is
+    /// hit there, the terrain cannot be nearer and is not walked at all; otherwise the terrain
+    /// is walked up to the nearest object hit so far, and the remaining candidates are tested
+    /// up to the nearer of the two. An object exactly at the terrain's distance wins, as in
+    /// `cast_ray_with`.
     pub fn cast_ray_candidates(
         &self,
         ray: &Ray,
         max_distance_m: f32,
         actors: &[ActorAt],
-        u: [f32; 2],
+        along: CandidateRay,
         candidates: &[Candidate],
-    ) -> Option<WorldHit> {
-        let mut best: Option<WorldHit> = None;
-        if let Some((t, normal, _)) = self.terrain_caster.cast(ray, max_distance_m) {
-            let p = ray.point_at(t);
-            best = Some(WorldHit {
-                distance_m: t,
-                point: p,
-                normal,
-                class: self.ground_at(p.x, p.y),
-                instance_id: TERRAIN_INSTANCE,
-            });
+        terrain_from_m: f32,
+    ) -> (Option<WorldHit>, f32) {
+        let mut objects = CandidateWalk {
+            best_t: max_distance_m,
+            best: None,
+            next: 0,
+        };
+        let terrain_from_m = terrain_from_m.min(max_distance_m);
+        self.test_candidates(ray, along, candidates, terrain_from_m, &mut objects);
+        let (terrain, reach) = if objects.best.is_some() && objects.best_t <= terrain_from_m {
+            (None, terrain_from_m)
+        } else {
+            let limit = objects.best_t;
+            let caster = &self.terrain_caster;
+            let mut walked = caster.cast_from(ray, terrain_from_m, limit);
+            // A chained start that came out implausible (the ring below slipped through the
+            // ground) is walked again from the origin: the per-ray answer.
+            if terrain_from_m > 0.0 && caster.implausible(ray, walked, limit) {
+                walked = caster.cast_from(ray, 0.0, limit);
+            }
+            if caster.implausible(ray, walked, limit) {
+                // Nothing is known to bound the ring above.
+                (walked.filter(|h| h.0 < limit || objects.best.is_none()), 0.0)
+            } else {
+                match walked {
+                    Some(hit) if hit.0 < limit || objects.best.is_none() => (Some(hit), hit.0),
+                    // Not nearer than the object: known clear up to the object only.
+                    Some(_) => (None, limit),
+                    None if objects.best.is_none() => (None, limit.min(caster.grid_exit(ray))),
+                    None => (None, limit),
+                }
+            }
+        };
+        if let Some((t, _, _)) = terrain {
+            // The terrain is nearer than any object so far.
+            objects.best_t = t;
+            objects.best = None;
         }
-        let mut best_t = best.map_or(max_distance_m, |b| b.distance_m);
-        let h = ray.dir.x * u[0] + ray.dir.y * u[1];
-        let mut best_leaf = None;
-        for c in candidates {
+        self.test_candidates(ray, along, candidates, f32::INFINITY, &mut objects);
+        let best = match (objects.best, terrain) {
+            (Some((leaf, normal)), _) => {
+                let o = &self.objects[self.primitives[leaf as usize].2 as usize];
+                Some(WorldHit {
+                    distance_m: objects.best_t,
+                    point: ray.point_at(objects.best_t),
+                    normal,
+                    class: o.class(),
+                    instance_id: o.instance_id,
+                })
+            }
+            (None, Some((t, normal, _))) => {
+                let p = ray.point_at(t);
+                Some(WorldHit {
+                    distance_m: t,
+                    point: p,
+                    normal,
+                    class: self.ground_at(p.x, p.y),
+                    instance_id: TERRAIN_INSTANCE,
+                })
+            }
+            (None, None) => None,
+        };
+        (self.cast_actors(ray, max_distance_m, actors, best), reach)
+    }
+
+    /// Tests candidates in order from `walk.next` while they may be hit before `walk.best_t`
+    /// and start (along `u`) before the ray has gone `before_t`; keeps the nearest hit in
+    /// `walk`. An object exactly at `best_t` wins when nothing else has (the terrain's tie
+    /// rule). At distance t the ray is `s_offset_m + h t` along `u` from the candidates' origin.
+    fn test_candidates(
+        &self,
+        ray: &Ray,
+        along: CandidateRay,
+        candidates: &[Candidate],
+        before_t: f32,
+        walk: &mut CandidateWalk,
+    ) {
+        let (h, s_off) = (along.h, along.s_offset_m);
+        let inv_h = 1.0 / h;
+        // A large finite inverse for a zero component: an origin in the slab's plane then
+        // counts as inside it (never a lost hit), one outside as outside.
+        let inv = ray.dir.map(|d| if d == 0.0 { 1e30 } else { 1.0 / d });
+        while let Some(c) = candidates.get(walk.next) {
             // Along u the ray has gone h * t: nothing starting farther can be hit before best_t.
-            if c.s0 > h * best_t + 1e-3 {
-                break;
+            if c.s0 > s_off + h * walk.best_t + 1e-3 {
+                walk.next = candidates.len();
+                return;
+            }
+            if c.s0 > s_off + h * before_t + 1e-3 {
+                return;
             }
             // A rising ray already above every remaining box cannot hit any of them.
-            if ray.dir.z > 0.0 && ray.origin.z + ray.dir.z * (c.s0 / h) > c.zmax_from_here + 1e-3 {
-                break;
+            if ray.dir.z > 0.0 && ray.origin.z + ray.dir.z * ((c.s0 - s_off) * inv_h) > c.zmax_from_here + 1e-3 {
+                walk.next = candidates.len();
+                return;
             }
-            if c.aabb.cast_local_ray(ray, best_t, true).is_none() {
+            walk.next += 1;
+            if !slab_hit(&c.aabb, ray.origin, inv, walk.best_t) {
                 continue;
             }
             let (pose, prim, _) = &self.primitives[c.leaf as usize];
-            if let Some((t, n)) = prim.cast(pose, ray, best_t) {
-                // An object exactly at the terrain's distance wins, as in `cast_ray_with`.
-                if t < best_t || (t == best_t && best_leaf.is_none()) {
-                    best_t = t;
-                    best_leaf = Some((c.leaf, n));
-                }
+            if let Some((t, n)) = prim.cast(pose, ray, walk.best_t)
+                && (t < walk.best_t || (t == walk.best_t && walk.best.is_none()))
+            {
+                walk.best_t = t;
+                walk.best = Some((c.leaf, n));
             }
         }
-        if let Some((leaf, normal)) = best_leaf {
-            let o = &self.objects[self.primitives[leaf as usize].2 as usize];
-            best = Some(WorldHit {
-                distance_m: best_t,
-                point: ray.point_at(best_t),
-                normal,
-                class: o.class(),
-                instance_id: o.instance_id,
-            });
-        }
-        self.cast_actors(ray, max_distance_m, actors, best)
     }
 
     /// The nearer of `best` and the first actor hit.

@@ -4,6 +4,7 @@
 pub mod actor;
 pub mod generate;
 pub mod material;
+pub mod mesh;
 pub mod noise_field;
 pub mod object;
 pub mod place;
@@ -12,4 +13,5 @@ pub mod road;
 pub mod terrain;
 
 pub use generate::{ActorAt, World, WorldHit};
+pub use mesh::WorldMesh;
 pub use object::{Object, ObjectKind};

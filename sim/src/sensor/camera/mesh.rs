@@ -7,6 +7,7 @@ use parry3d::shape::SharedShape;
 
 use crate::class::Class;
 use crate::world::generate::World;
+use crate::world::mesh::primitive_trimesh;
 use crate::world::object::{Object, ObjectKind};
 
 /// A vertex: world position, normal, class (low byte) and material (second byte).
@@ -111,19 +112,7 @@ fn part_material(kind: ObjectKind, part: usize, shape: &SharedShape) -> u32 {
 
 /// Triangles of one primitive, world frame (un-indexed: every face has its own vertices).
 fn primitive_triangles(shape: &SharedShape, pose: &Pose, packed: u32, detail: u32, out: &mut Vec<Vertex>) {
-    let (points, tris) = if let Some(b) = shape.as_ball() {
-        b.to_trimesh(2 * detail, detail)
-    } else if let Some(c) = shape.as_cylinder() {
-        c.to_trimesh(2 * detail)
-    } else if let Some(c) = shape.as_cone() {
-        c.to_trimesh(2 * detail)
-    } else if let Some(c) = shape.as_cuboid() {
-        c.to_trimesh()
-    } else if let Some(c) = shape.as_capsule() {
-        c.to_trimesh(2 * detail, detail)
-    } else if let Some(c) = shape.as_convex_polyhedron() {
-        c.to_trimesh()
-    } else {
+    let Some((points, tris)) = primitive_trimesh(shape, 2 * detail) else {
         return;
     };
     // Smooth normals for round shapes (from the shape's centre), flat for boxes and hulls.

@@ -2,15 +2,15 @@
 //! vehicle's scan is skewed as a real one is), range noise along the ray, intensity from
 //! reflectance and incidence, intensity-dependent dropout as in CARLA's model.
 
-use parry3d::math::Pose;
+use parry3d::math::{Pose, Vector};
 use parry3d::query::Ray;
 use rayon::prelude::*;
 
 use crate::class::Class;
-use crate::raycast::object_grid::ColumnScratch;
+use crate::raycast::object_grid::{CandidateRay, ColumnScratch};
 use crate::rng::mix;
 use crate::sensor::lidar::model::{LidarModel, LidarPoint, Scan, reflectance};
-use crate::world::generate::{ActorAt, World};
+use crate::world::generate::{World, WorldHit};
 
 /// Two-way atmospheric attenuation of intensity, per metre.
 const ATTENUATION_PER_M: f32 = 0.004;
@@ -32,31 +32,25 @@ pub fn cast_scan(
     seed: u64,
 ) -> Scan {
     let beams = model.beams;
-    let mut points = vec![LidarPoint::default(); model.rays()];
-    points
-        .par_chunks_mut(beams)
-        .enumerate()
-        .for_each_init(ColumnScratch::default, |scratch, (column, out)| {
-            let dt = model.column_time_s(column);
-            let t = stamp_s + dt as f64;
-            let pose = world_from_lidar_at(t);
-            let actors = world.actors_at(t);
-            let column_rays = ColumnRays::new(world, model, &pose, column, scratch);
-            for (ring, point) in out.iter_mut().enumerate() {
-                *point = cast_ray(
-                    world,
-                    model,
-                    &pose,
-                    &actors,
-                    &column_rays,
-                    scratch,
-                    ring,
-                    column,
-                    dt,
-                    mix(seed, (column * beams + ring) as u64),
-                );
-            }
-        });
+    let time_of = |column: usize| stamp_s + model.column_time_s(column) as f64;
+    let points = cast_columns(
+        world,
+        model,
+        world_from_lidar_at,
+        &time_of,
+        |hit, ray, dir_l, ring, column, dt| {
+            to_point(
+                model,
+                hit,
+                ray,
+                dir_l,
+                ring,
+                column,
+                dt,
+                mix(seed, (column * beams + ring) as u64),
+            )
+        },
+    );
     Scan {
         beams,
         columns: model.columns,
@@ -65,57 +59,221 @@ pub fn cast_scan(
     }
 }
 
-/// The horizontal line a column's rays follow, when they follow one (rays within about 87
-/// degrees of the vertical); candidates gathered along it.
-struct ColumnRays {
-    u: Option<[f32; 2]>,
+/// The geometric hit of every ray of a scan from a still pose with the world frozen at `t_s`
+/// (actors where they are then): no noise, no dropout, no range limit but the maximum, in scan
+/// order (index = column * beams + ring). What `cast_scan` measures before the sensor model,
+/// for comparing the casting with another ray tracer on a mesh of the world at `t_s`.
+pub fn cast_hits(world: &World, model: &LidarModel, pose: &Pose, t_s: f64) -> Vec<Option<WorldHit>> {
+    cast_columns(world, model, &|_| *pose, &|_| t_s, |hit, _, _, _, _, _| hit)
 }
 
-impl ColumnRays {
-    fn new(world: &World, model: &LidarModel, pose: &Pose, column: usize, scratch: &mut ColumnScratch) -> ColumnRays {
-        let dirs: Vec<_> = (0..model.beams)
-            .map(|r| pose.rotation * model.ray_dir(r, column))
-            .collect();
-        let (sx, sy) = dirs.iter().fold((0.0f32, 0.0f32), |(a, b), d| (a + d.x, b + d.y));
+/// Consecutive columns that share one gathering of object candidates.
+const CHUNK_COLUMNS: usize = 8;
+
+/// Casts every column, chunks of `CHUNK_COLUMNS` in parallel, each column from the pose and
+/// with the actors at its time `time_of(column)`, and maps each ray's hit through `emit(hit,
+/// ray, local direction, ring, column, dt)`.
+fn cast_columns<T: Clone + Default + Send>(
+    world: &World,
+    model: &LidarModel,
+    world_from_lidar_at: &(dyn Fn(f64) -> Pose + Sync),
+    time_of: &(dyn Fn(usize) -> f64 + Sync),
+    emit: impl Fn(Option<WorldHit>, &Ray, Vector, usize, usize, f32) -> T + Sync,
+) -> Vec<T> {
+    let beams = model.beams;
+    let mut out = vec![T::default(); model.rays()];
+    out.par_chunks_mut(beams * CHUNK_COLUMNS).enumerate().for_each_init(
+        || (ColumnScratch::default(), ChunkRays::default()),
+        |(scratch, rays), (chunk, out)| {
+            let first = chunk * CHUNK_COLUMNS;
+            let columns = out.len() / beams;
+            rays.prepare(world, model, first, columns, world_from_lidar_at, time_of, scratch);
+            for c in 0..columns {
+                let column = first + c;
+                let dt = model.column_time_s(column);
+                let actors = world.actors_at(rays.times[c]);
+                let origin = rays.poses[c].translation;
+                // Lowest ring first: each ray's terrain walk may start where the ring below it
+                // met the terrain (see `ChunkRays::terrain_start`).
+                let mut below: Option<f32> = None;
+                for ring in (0..beams).rev() {
+                    let k = c * beams + ring;
+                    let ray = Ray::new(origin, rays.world[k]);
+                    let hit = match rays.u {
+                        Some(u) => {
+                            let t_min = rays.terrain_start(c, k, below);
+                            let along = CandidateRay {
+                                u,
+                                h: rays.h[k],
+                                s_offset_m: rays.s_offset[c],
+                            };
+                            let (hit, clear_m) = world.cast_ray_candidates(
+                                &ray,
+                                model.max_range_m,
+                                &actors,
+                                along,
+                                &scratch.candidates,
+                                t_min,
+                            );
+                            below = Some(clear_m * rays.h[k]);
+                            hit
+                        }
+                        None => world.cast_ray_with(&ray, model.max_range_m, &actors),
+                    };
+                    out[k] = emit(hit, &ray, rays.local[k], ring, column, dt);
+                }
+            }
+        },
+    );
+    out
+}
+
+/// The rays of a chunk of columns: their poses and directions, and the horizontal line they
+/// all follow when they follow one (every ray within about 87 degrees of the vertical), with
+/// the object candidates gathered once along it for the whole chunk.
+#[derive(Default)]
+struct ChunkRays {
+    u: Option<[f32; 2]>,
+    /// Per column: time, pose, distance of its origin along `u` from the first column's, and
+    /// whether its origin lies in the terrain's grid above the surface (chaining needs it).
+    times: Vec<f64>,
+    poses: Vec<Pose>,
+    s_offset: Vec<f32>,
+    above: Vec<bool>,
+    /// Per ray (column in the chunk * beams + ring): direction in the LiDAR frame and in the
+    /// world; horizontal run along `u` per metre of ray, rise per metre along `u`, sideways run
+    /// per metre along `u`.
+    local: Vec<Vector>,
+    world: Vec<Vector>,
+    h: Vec<f32>,
+    k: Vec<f32>,
+    w: Vec<f32>,
+    /// The terrain's steepest gradient.
+    slope: f32,
+}
+
+impl ChunkRays {
+    #[allow(clippy::too_many_arguments)]
+    fn prepare(
+        &mut self,
+        world: &World,
+        model: &LidarModel,
+        first: usize,
+        columns: usize,
+        world_from_lidar_at: &(dyn Fn(f64) -> Pose + Sync),
+        time_of: &(dyn Fn(usize) -> f64 + Sync),
+        scratch: &mut ColumnScratch,
+    ) {
+        let beams = model.beams;
+        self.times.clear();
+        self.times.extend((first..first + columns).map(time_of));
+        self.poses.clear();
+        self.poses.extend(self.times.iter().map(|&t| world_from_lidar_at(t)));
+        self.local.clear();
+        self.world.clear();
+        for (c, pose) in self.poses.iter().enumerate() {
+            for r in 0..beams {
+                let d = model.ray_dir(r, first + c);
+                self.local.push(d);
+                self.world.push(pose.rotation * d);
+            }
+        }
+        self.u = None;
+        let (sx, sy) = self.world.iter().fold((0.0f32, 0.0f32), |(a, b), d| (a + d.x, b + d.y));
         let len = sx.hypot(sy);
         if len < 1e-6 {
-            return ColumnRays { u: None };
+            return;
         }
         let u = [sx / len, sy / len];
         let (mut lateral, mut max_h) = (0.0f32, 0.0f32);
-        for d in &dirs {
+        self.h.clear();
+        self.k.clear();
+        self.w.clear();
+        for d in &self.world {
             let h = d.x * u[0] + d.y * u[1];
             if h < 0.05 {
-                return ColumnRays { u: None };
+                return;
             }
-            lateral = lateral.max((d.x * u[1] - d.y * u[0]).abs() / h);
+            let side = d.x * u[1] - d.y * u[0];
+            lateral = lateral.max(side.abs() / h);
             max_h = max_h.max(h);
+            self.h.push(h);
+            self.k.push(d.z / h);
+            self.w.push(side / h);
         }
-        world.gather_column(pose.translation, u, lateral, model.max_range_m * max_h, scratch);
-        ColumnRays { u: Some(u) }
+        // Candidates along the first column's line, widened by how far the later columns'
+        // origins stray from it (a moving vehicle).
+        let o0 = self.poses[0].translation;
+        let spread = self
+            .poses
+            .iter()
+            .map(|p| (p.translation.x - o0.x).hypot(p.translation.y - o0.y))
+            .fold(0.0f32, f32::max);
+        world.gather_column(
+            o0,
+            u,
+            lateral,
+            model.max_range_m * max_h + spread,
+            spread * (1.0 + lateral),
+            scratch,
+        );
+        self.u = Some(u);
+        self.slope = world.terrain_caster.max_slope();
+        self.s_offset.clear();
+        self.s_offset.extend(
+            self.poses
+                .iter()
+                .map(|p| (p.translation.x - o0.x) * u[0] + (p.translation.y - o0.y) * u[1]),
+        );
+        self.above.clear();
+        self.above.extend(self.poses.iter().map(|p| {
+            let o = p.translation;
+            world.terrain_caster.height_at(o.x, o.y).is_some_and(|z| o.z > z)
+        }));
+    }
+
+    /// Where ray `k` (of column `c` in the chunk) may start its terrain walk, given how far
+    /// along `u` the ring below is known to stay above the terrain (to its hit, or as far as it
+    /// was followed; `None`: not known).
+    ///
+    /// Why it is exact: write a ray at distance s along `u` as the point o + s (u + w u_perp)
+    /// at height o_z + k s. The ring below (L) is above the terrain T for every s before its
+    /// hit s_L (or its reach). At the same s this ray (C) is higher than L by (k_C - k_L) s, and
+    /// the ground under it is higher than the ground under L by at most G |w_C - w_L| s (G:
+    /// the steepest gradient of the terrain). When k_C - k_L >= G |w_C - w_L|, C stays above
+    /// the terrain for every s < s_L, so its first hit is at s >= s_L. (Both points lie in the
+    /// grid: the origin does, and so does L's hit, and the grid is convex.) The start is
+    /// backed off by 5 cm.
+    fn terrain_start(&self, c: usize, k: usize, below_s: Option<f32>) -> f32 {
+        let beams = self.world.len() / self.poses.len();
+        let (Some(s), true) = (below_s, self.above[c]) else {
+            return 0.0;
+        };
+        let lower = k + 1;
+        if lower >= (c + 1) * beams {
+            return 0.0;
+        }
+        if self.k[k] - self.k[lower] >= self.slope * (self.w[k] - self.w[lower]).abs() + 1e-4 {
+            ((s - 0.05) / self.h[k]).max(0.0)
+        } else {
+            0.0
+        }
     }
 }
 
+/// The sensor model on one ray's hit: intensity, dropout, range noise, range limits.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn cast_ray(
-    world: &World,
+fn to_point(
     model: &LidarModel,
-    pose: &Pose,
-    actors: &[ActorAt],
-    column_rays: &ColumnRays,
-    scratch: &ColumnScratch,
+    hit: Option<WorldHit>,
+    ray: &Ray,
+    dir_l: Vector,
     ring: usize,
     column: usize,
     dt: f32,
     h: u64,
 ) -> LidarPoint {
-    let dir_l = model.ray_dir(ring, column);
-    let ray = Ray::new(pose.translation, pose.rotation * dir_l);
-    let hit = match column_rays.u {
-        Some(u) => world.cast_ray_candidates(&ray, model.max_range_m, actors, u, &scratch.candidates),
-        None => world.cast_ray_with(&ray, model.max_range_m, actors),
-    };
     let Some(hit) = hit else {
         return LidarPoint::no_return(ring, column, dt);
     };
