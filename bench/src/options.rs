@@ -139,7 +139,7 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
 }
 
 /// How much a run measures: `quick` fits the default scenario into about 15 minutes on 2
-/// cores (every 3rd frame, 3 seeds, 5 epochs of 100 to 200 steps); `full` is the longer
+/// cores (every 3rd frame, 3 seeds, 8 epochs of 150 to 300 steps); `full` is the longer
 /// protocol for users with hours (or a GPU): every frame, 5 seeds, the paper's budget of 30
 /// epochs, and at least the `lean` preset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -167,7 +167,7 @@ pub struct RunOptions {
     #[arg(long, value_enum, default_value_t = RunOptions::default().protocol)]
     pub protocol: Protocol,
     /// Optimiser steps (batch 8) of each fusion network; default: sized to the training
-    /// frames (5 epochs, 100 to 200 steps; `full`: the paper's 30 epochs). Training stops
+    /// frames (8 epochs, 150 to 300 steps; `full`: the paper's 30 epochs). Training stops
     /// earlier when the validation loss has flattened.
     #[arg(long, value_parser = at_least_one)]
     pub steps: Option<usize>,
@@ -224,7 +224,7 @@ impl RunOptions {
     pub fn steps_for(&self, frames: usize) -> usize {
         let epoch = frames.div_ceil(8).max(1);
         self.steps.unwrap_or(match self.protocol {
-            Protocol::Quick => (5 * epoch).clamp(100, 200),
+            Protocol::Quick => (8 * epoch).clamp(150, 300),
             Protocol::Full => 30 * epoch,
         })
     }
@@ -296,8 +296,13 @@ mod tests {
         assert_eq!((full.seeds(), full.train_stride(), full.steps_for(80)), (5, 1, 300));
         let quick = RunOptions::default();
         assert_eq!(
-            (quick.seeds(), quick.steps_for(80), quick.steps_for(8000)),
-            (3, 100, 200)
+            (
+                quick.seeds(),
+                quick.steps_for(80),
+                quick.steps_for(228),
+                quick.steps_for(8000)
+            ),
+            (3, 150, 232, 300)
         );
         assert!(
             message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),

@@ -96,8 +96,10 @@ impl BevGrid {
 
     /// The cell holding a LiDAR-frame point, or `None` outside the crop.
     pub fn cell_of(&self, x: f32, y: f32) -> Option<(usize, usize)> {
-        let r = ((x - self.x_min_m) / self.cell_size_m).floor();
-        let c = ((y - self.y_min_m) / self.cell_size_m).floor();
+        // Truncation is the floor on non-negative values (and NaN fails the test): the same
+        // cells as `floor()`, without the libm call it compiles to on baseline x86-64.
+        let r = (x - self.x_min_m) / self.cell_size_m;
+        let c = (y - self.y_min_m) / self.cell_size_m;
         (r >= 0.0 && c >= 0.0 && (r as usize) < self.rows() && (c as usize) < self.cols())
             .then_some((r as usize, c as usize))
     }

@@ -19,7 +19,8 @@ pub struct Simulator<'w> {
     pub grid: BevGrid,
     renderer: CameraRenderer,
     spec: ScenarioSpec,
-    /// Wall time of the last [`Simulator::frame`]: LiDAR, camera, BEV truth, milliseconds.
+    /// Wall time of the last [`Simulator::frame`]: LiDAR, camera, BEV truth, milliseconds
+    /// (the camera's overlaps the other two).
     pub last_times_ms: [f64; 3],
 }
 
@@ -67,16 +68,31 @@ impl<'w> Simulator<'w> {
         let base_from_lidar = self.lidar.base_from_lidar;
         let pose_at = |t: f64| drive.world_from_base_at(t) * base_from_lidar;
         let seed = crate::rng::mix(crate::rng::mix(self.world.spec.seed, 0x5CA9 + sequence), index as u64);
-        let t0 = std::time::Instant::now();
-        let scan = cast_scan(self.world, &self.lidar, &pose_at, poses.stamp_s, seed);
-        let t1 = std::time::Instant::now();
-        let image = self
-            .renderer
-            .render(self.world, &poses.exact_world_from_lidar, poses.stamp_s)?;
-        let t2 = std::time::Instant::now();
-        let labels = rasterize_truth(self.world, &poses.exact_world_from_lidar, poses.stamp_s, &self.grid);
-        let ms = |a: std::time::Instant, b: std::time::Instant| (b - a).as_secs_f64() * 1e3;
-        self.last_times_ms = [ms(t0, t1), ms(t1, t2), ms(t2, std::time::Instant::now())];
+        let ms = |since: std::time::Instant| since.elapsed().as_secs_f64() * 1e3;
+        // The camera renders while the LiDAR casts and the truth is rasterised: each is a
+        // function of the world and the frame's poses alone, so the frame is the same bit for
+        // bit; the renderer's serial stretches (submission, binning, readback) leave a core
+        // to the caster.
+        let (world, lidar, grid) = (self.world, &self.lidar, &self.grid);
+        let renderer = &mut self.renderer;
+        // The render on a thread of its own (it mostly waits for llvmpipe's threads), the
+        // caster on the whole rayon pool.
+        let ((scan, labels, lidar_ms, truth_ms), (image, camera_ms)) = std::thread::scope(|s| {
+            let camera = s.spawn(|| {
+                let t = std::time::Instant::now();
+                let image = renderer.render(world, &poses.exact_world_from_lidar, poses.stamp_s);
+                (image, ms(t))
+            });
+            let t0 = std::time::Instant::now();
+            let scan = cast_scan(world, lidar, &pose_at, poses.stamp_s, seed);
+            let lidar_ms = ms(t0);
+            let t1 = std::time::Instant::now();
+            let labels = rasterize_truth(world, &poses.exact_world_from_lidar, poses.stamp_s, grid);
+            let rest = (scan, labels, lidar_ms, ms(t1));
+            (rest, camera.join().unwrap_or_else(|e| std::panic::resume_unwind(e)))
+        });
+        let image = image?;
+        self.last_times_ms = [lidar_ms, camera_ms, truth_ms];
         Ok(Frame {
             index: index as u32,
             stamp_s: poses.stamp_s,

@@ -415,6 +415,19 @@ fn training_resumes_after_a_kill() {
         before,
         "not overwritten"
     );
+    // So are other frames with the same configuration (a run re-made on changed recordings
+    // or pseudo-labels): one label of one frame changed is enough.
+    let mut changed = samples.clone();
+    changed[3].labels[0] = changed[3].labels[0].wrapping_add(1) % 10;
+    let err = train(&net, &cfg, &changed, &[], Some(&dir), None, &mut |_| {}).expect_err("data changed");
+    assert!(err.to_string().contains("trained on other frames"), "{err}");
+    let err = train(&net, &cfg, &samples, &changed[..1], Some(&dir), None, &mut |_| {}).expect_err("validation");
+    assert!(err.to_string().contains("trained on other frames"), "{err}");
+    assert_eq!(
+        std::fs::read(dir.join("state.json")).expect("state"),
+        before,
+        "not overwritten"
+    );
     // Weights of another variant do not load into this one.
     let weights = dir.join("model.safetensors");
     let ufo = FusionNet::new(&ci_net(Variant::Ufo), &Device::flex());

@@ -26,6 +26,7 @@ use sim::rng::mix_unincremented as mix;
 use sim::{Class, UNKNOWN_LABEL};
 
 use crate::nn::engine::layers::with_momentum_at_least;
+use crate::nn::engine::profile;
 use crate::nn::fusion::{FusionNet, Geometry, NetConfig};
 use crate::voxel::{Augment, ScanInput, Voxels, voxelise};
 
@@ -103,7 +104,9 @@ pub struct TrainConfig {
     /// Training batches whose statistics replace BatchNorm's running ones (their plain mean)
     /// before every validation and at the end: "precise BN" (Wu and Johnson, 2021). The
     /// exponential average (momentum 0.1) trails weights that move fast by tens of steps,
-    /// and inference with it is then far worse than the network is.
+    /// and inference with it is then far worse than the network is. Before a validation these
+    /// are the last steps' own batches (their forward passes give the statistics at no cost:
+    /// see [`bn_momentum`]); at the end of a run without validation, extra forward passes.
     pub precise_bn_batches: usize,
 }
 
@@ -188,6 +191,43 @@ pub enum TrainError {
          remove its folder to start over, or train into another folder"
     )]
     ConfigChanged { path: PathBuf, differences: String },
+    #[error(
+        "{path}: the checkpoint was trained on other frames (data fingerprint {was:016x}, these \
+         frames {now:016x}: the recordings, pseudo-labels or image features changed); remove its \
+         folder to start over, or train into another folder"
+    )]
+    DataChanged { path: PathBuf, was: u64, now: u64 },
+}
+
+/// A fingerprint of the training and validation frames (points, pixels, image features,
+/// labels, uncertainties, in order): a checkpoint resumes only on the frames it was trained on.
+/// Hand-written (a SplitMix64 chain over 64-bit words): stable across Rust releases, which
+/// `std`'s hasher does not promise.
+pub fn data_fingerprint(samples: &[TrainSample], validation: &[TrainSample]) -> u64 {
+    fn words(h: &mut u64, bytes: &[u8]) {
+        *h = mix(*h, bytes.len() as u64);
+        let mut chunks = bytes.chunks_exact(8);
+        for c in &mut chunks {
+            *h = mix(*h, u64::from_le_bytes(c.try_into().expect("8 bytes")));
+        }
+        let mut tail = [0u8; 8];
+        tail[..chunks.remainder().len()].copy_from_slice(chunks.remainder());
+        *h = mix(*h, u64::from_le_bytes(tail));
+    }
+    let mut h = 0x5546_4f5f_6461_7461; // "UFO_data"
+    for (set, frames) in [samples, validation].into_iter().enumerate() {
+        h = mix(h, set as u64 + 1);
+        for s in frames {
+            words(&mut h, bytemuck::cast_slice(&s.scan.points));
+            words(&mut h, bytemuck::cast_slice(&s.scan.pixel));
+            let f = &s.scan.features;
+            h = mix(mix(mix(h, f.width as u64), f.height as u64), f.channels as u64);
+            words(&mut h, bytemuck::cast_slice(&f.data));
+            words(&mut h, &s.labels);
+            words(&mut h, bytemuck::cast_slice(&s.uncertainty));
+        }
+    }
+    h
 }
 
 /// The fields in which two serialisable values differ, as dotted paths (`train.epochs: 3 -> 1`).
@@ -291,6 +331,10 @@ struct CheckpointState {
     validation: Vec<Validation>,
     best_step: Option<usize>,
     since_best: usize,
+    /// [`data_fingerprint`] of the frames trained on (absent in checkpoints written before it
+    /// existed: those are refused, as their frames are unknown).
+    #[serde(default)]
+    data: Option<u64>,
     /// The parameters' ids in visit order: Adam's state (`optimizer.bpk`) is keyed by them.
     param_ids: Vec<u64>,
 }
@@ -434,13 +478,52 @@ pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, T
     Ok(model)
 }
 
-/// Mean Eq. 5 loss of the network in evaluation mode over `samples` (no augmentation), in
-/// batches of `batch`.
 /// A fresh network on the autodiff device, seeded by `cfg.seed`, and its Adam optimiser.
 pub fn new_training(net_cfg: &NetConfig, cfg: &TrainConfig) -> (FusionNet, ModuleOptimizer) {
     let device = Device::flex().autodiff();
     device.seed(cfg.seed);
     (FusionNet::new(net_cfg, &device), AdamConfig::new().init())
+}
+
+/// A batch ready for the network: voxels, rulebooks and Eq. 5's targets.
+pub struct Batch {
+    voxels: Voxels,
+    geometry: Geometry,
+    /// `[frames, K, H, W]` (see [`loss_targets`]).
+    targets: Vec<f32>,
+    labelled: usize,
+    frames: usize,
+}
+
+impl Batch {
+    /// The batch `batch` (indices and augmentations) of `samples`.
+    pub fn new(net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], batch: &[(usize, Augment)]) -> Batch {
+        let _timer = profile::Timer::new(|| "train: prepare batch".into());
+        let (voxels, geometry, labels, unc) = prepare(net_cfg, samples, batch);
+        let lr: Vec<&[u8]> = labels.iter().map(Vec::as_slice).collect();
+        let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
+        let (targets, labelled) = loss_targets(&lr, &ur, net_cfg.voxel.grid.len(), cfg.tau, cfg.uncertainty_weighted);
+        Batch {
+            voxels,
+            geometry,
+            targets,
+            labelled,
+            frames: batch.len(),
+        }
+    }
+
+    /// The training batch of step `step` (see [`batch_of`]).
+    pub fn of_step(net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], step: usize) -> Batch {
+        Batch::new(net_cfg, cfg, samples, &batch_of(cfg, samples.len(), step))
+    }
+
+    fn targets(&self, net_cfg: &NetConfig, device: &Device) -> Tensor<4> {
+        let [h, w, _] = net_cfg.voxel.dims();
+        Tensor::<4>::from_data(
+            TensorData::new(self.targets.clone(), [self.frames, Class::COUNT, h, w]),
+            device,
+        )
+    }
 }
 
 /// One optimiser step at `step` of the run (its batch, augmentations and learning rate are
@@ -454,28 +537,56 @@ pub fn train_step(
     samples: &[TrainSample],
     step: usize,
 ) -> (FusionNet, f32, usize) {
+    let batch = Batch::of_step(net_cfg, cfg, samples, step);
+    step_on(model, optim, net_cfg, cfg, &batch, step)
+}
+
+/// [`train_step`] on its batch, prepared.
+fn step_on(
+    model: FusionNet,
+    optim: &mut ModuleOptimizer,
+    net_cfg: &NetConfig,
+    cfg: &TrainConfig,
+    batch: &Batch,
+    step: usize,
+) -> (FusionNet, f32, usize) {
+    let _timer = profile::Timer::new(|| "train: step".into());
     let device = Device::flex().autodiff();
-    let cells = net_cfg.voxel.grid.len();
-    let [h, w, _] = net_cfg.voxel.dims();
-    let batch = batch_of(cfg, samples.len(), step);
-    let (v, g, labels, unc) = prepare(net_cfg, samples, &batch);
-    let lr: Vec<&[u8]> = labels.iter().map(Vec::as_slice).collect();
-    let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
-    let (t, labelled) = loss_targets(&lr, &ur, cells, cfg.tau, cfg.uncertainty_weighted);
-    let targets = Tensor::<4>::from_data(TensorData::new(t, [batch.len(), Class::COUNT, h, w]), &device);
-    // A cumulative average of the first batches' statistics, then burn's momentum (0.1).
-    let momentum = 1.0 / (step + 1) as f64;
-    let logits = with_momentum_at_least(momentum, || model.forward(&v, &g));
-    let loss = weighted_cross_entropy(logits, targets, labelled);
+    let targets = batch.targets(net_cfg, &device);
+    let logits = with_momentum_at_least(bn_momentum(cfg, step), || model.forward(&batch.voxels, &batch.geometry));
+    let loss = weighted_cross_entropy(logits, targets, batch.labelled);
     let value = loss.clone().into_scalar::<f32>();
     let grads = GradientsParams::from_grads(loss.backward(), &model);
     let rate = cfg.schedule.rate(cfg.learning_rate, step, cfg.steps);
-    (optim.step(rate, model, grads), value, batch.len())
+    (optim.step(rate, model, grads), value, batch.frames)
+}
+
+/// BatchNorm's momentum at step `step` (at least; burn's own is 0.1): a cumulative average of
+/// the first batches' statistics; and in the last `precise_bn_batches` steps before each
+/// validation, a cumulative average restarted at the first of them (momentum 1, 1/2, 1/3,
+/// ...), so that the validation sees the plain mean of those batches' statistics, "precise
+/// BN" from the training forwards themselves (their weights differ by the last few steps).
+pub fn bn_momentum(cfg: &TrainConfig, step: usize) -> f64 {
+    let early = 1.0 / (step + 1) as f64;
+    let every = cfg.validate_every;
+    if every == 0 || cfg.precise_bn_batches == 0 {
+        return early;
+    }
+    // The validation that follows this step, and this step's place in the window before it.
+    let next = ((step / every + 1) * every).min(cfg.steps.max(1));
+    let window = cfg.precise_bn_batches.min(every).max(1);
+    let before = next.saturating_sub(step + 1);
+    if before >= window {
+        return early;
+    }
+    let first = next.saturating_sub(window);
+    early.max(1.0 / (step + 1 - first) as f64)
 }
 
 /// Replaces BatchNorm's running statistics by the mean of `cfg.precise_bn_batches` training
 /// batches' statistics under the current weights (training-mode forwards, no backward).
 fn precise_batch_norm(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], step: usize) {
+    let _timer = profile::Timer::new(|| "train: precise BatchNorm".into());
     for k in 0..cfg.precise_bn_batches {
         let batch = batch_of(cfg, samples.len(), step + k);
         let (v, g, _, _) = prepare(net_cfg, samples, &batch);
@@ -490,21 +601,34 @@ fn sync_running_statistics(model: &FusionNet) {
     drop(model.clone().valid());
 }
 
+/// Mean Eq. 5 loss of the network in evaluation mode over `samples` (no augmentation), in
+/// batches of `cfg.batch`.
 pub fn validation_loss(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample]) -> f32 {
+    validation_loss_on(model, net_cfg, &validation_batches(net_cfg, cfg, samples))
+}
+
+/// The held-out frames in batches of `cfg.batch`, unaugmented: prepared once per run.
+fn validation_batches(net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample]) -> Vec<Batch> {
+    (0..samples.len())
+        .collect::<Vec<_>>()
+        .chunks(cfg.batch.max(1))
+        .map(|chunk| {
+            let batch: Vec<(usize, Augment)> = chunk.iter().map(|&i| (i, Augment::default())).collect();
+            Batch::new(net_cfg, cfg, samples, &batch)
+        })
+        .collect()
+}
+
+/// [`validation_loss`] on prepared batches.
+fn validation_loss_on(model: &FusionNet, net_cfg: &NetConfig, batches: &[Batch]) -> f32 {
+    let _timer = profile::Timer::new(|| "train: validation".into());
     let device = Device::flex();
-    let cells = net_cfg.voxel.grid.len();
-    let [h, w, _] = net_cfg.voxel.dims();
     let (mut sum, mut n) = (0.0f64, 0usize);
-    for chunk in (0..samples.len()).collect::<Vec<_>>().chunks(cfg.batch.max(1)) {
-        let batch: Vec<(usize, Augment)> = chunk.iter().map(|&i| (i, Augment::default())).collect();
-        let (v, g, labels, unc) = prepare(net_cfg, samples, &batch);
-        let lr: Vec<&[u8]> = labels.iter().map(Vec::as_slice).collect();
-        let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
-        let (t, labelled) = loss_targets(&lr, &ur, cells, cfg.tau, cfg.uncertainty_weighted);
-        let targets = Tensor::<4>::from_data(TensorData::new(t, [batch.len(), Class::COUNT, h, w]), &device);
-        let loss = weighted_cross_entropy(model.forward(&v, &g), targets, labelled).into_scalar::<f32>();
-        sum += loss as f64 * labelled as f64;
-        n += labelled;
+    for b in batches {
+        let logits = model.forward(&b.voxels, &b.geometry);
+        let loss = weighted_cross_entropy(logits, b.targets(net_cfg, &device), b.labelled).into_scalar::<f32>();
+        sum += loss as f64 * b.labelled as f64;
+        n += b.labelled;
     }
     (sum / n.max(1) as f64) as f32
 }
@@ -553,6 +677,11 @@ pub fn train(
     let mut validations: Vec<Validation> = Vec::new();
     let (mut best_step, mut since_best): (Option<usize>, usize) = (None, 0);
     let mut best: Option<Vec<u8>> = None;
+    let fingerprint = if checkpoints.is_some() {
+        data_fingerprint(samples, validation)
+    } else {
+        0
+    };
     if let Some(dir) = checkpoints {
         std::fs::create_dir_all(dir).map_err(|e| TrainError::Checkpoint {
             path: dir.to_path_buf(),
@@ -571,6 +700,13 @@ pub fn train(
                 return Err(TrainError::ConfigChanged {
                     path: state_path,
                     differences: changed.join(", "),
+                });
+            }
+            if state.data != Some(fingerprint) {
+                return Err(TrainError::DataChanged {
+                    path: state_path,
+                    was: state.data.unwrap_or(0),
+                    now: fingerprint,
                 });
             }
             model = load_weights(model, &dir.join("model.safetensors"))?;
@@ -613,20 +749,35 @@ pub fn train(
     let mut step = start_step;
     let mut stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && start_step >= cfg.min_steps;
     let mut frames_this_run = 0usize;
+    let held_out = if cfg.validate_every > 0 {
+        validation_batches(net_cfg, cfg, validation)
+    } else {
+        Vec::new()
+    };
+    let mut prepared: Option<Batch> = None;
     while step < total && !stopped_early {
         if stop_after.is_some_and(|n| step - start_step >= n) {
             break;
         }
         let t0 = std::time::Instant::now();
-        let (next, value, frames) = train_step(model, &mut optim, net_cfg, cfg, samples, step);
+        // The next step's batch is prepared beside this step (it depends on the step number
+        // only), on whichever core the step's kernels leave idle.
+        let batch = prepared
+            .take()
+            .unwrap_or_else(|| Batch::of_step(net_cfg, cfg, samples, step));
+        let ((next, value, frames), upcoming) = rayon::join(
+            || step_on(model, &mut optim, net_cfg, cfg, &batch, step),
+            || (step + 1 < total).then(|| Batch::of_step(net_cfg, cfg, samples, step + 1)),
+        );
+        prepared = upcoming;
         model = next;
         let rate = cfg.schedule.rate(cfg.learning_rate, step, total);
         losses.push(value);
         frames_this_run += frames;
         step += 1;
         if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
-            precise_batch_norm(&model, net_cfg, cfg, samples, step);
-            let loss = validation_loss(&model.clone().valid(), net_cfg, cfg, validation);
+            // The running statistics are the last batches' mean (bn_momentum).
+            let loss = validation_loss_on(&model.clone().valid(), net_cfg, &held_out);
             let best_loss = validations
                 .iter()
                 .filter(|v| Some(v.step) == best_step)
@@ -677,6 +828,7 @@ pub fn train(
                 validation: validations.clone(),
                 best_step,
                 since_best,
+                data: Some(fingerprint),
                 param_ids: param_ids(&model),
             };
             let path = dir.join("optimizer.bpk");
@@ -736,6 +888,39 @@ pub fn cell_accuracy(pred: &[u8], labels: &[u8]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn batch_norm_averages_the_last_batches_before_each_validation() {
+        let cfg = TrainConfig {
+            steps: 25,
+            validate_every: 10,
+            precise_bn_batches: 4,
+            ..TrainConfig::paper(8)
+        };
+        let m: Vec<f64> = (0..25).map(|s| bn_momentum(&cfg, s)).collect();
+        // Validations after steps 10, 20 and 25 (0-based steps 9, 19, 24 end them).
+        assert_eq!(m[0], 1.0);
+        assert_eq!(m[5], 1.0 / 6.0, "the cumulative average of the first batches");
+        assert_eq!(&m[6..10], &[1.0, 0.5, 1.0 / 3.0, 0.25]);
+        assert_eq!(m[15], 1.0 / 16.0);
+        assert_eq!(&m[16..20], &[1.0, 0.5, 1.0 / 3.0, 0.25]);
+        assert_eq!(m[20], 1.0 / 21.0, "the last validation comes at the end, 5 steps on");
+        assert_eq!(&m[21..25], &[1.0, 0.5, 1.0 / 3.0, 0.25]);
+        let none = TrainConfig {
+            validate_every: 0,
+            ..cfg.clone()
+        };
+        assert_eq!(bn_momentum(&none, 8), 1.0 / 9.0);
+        let often = TrainConfig {
+            validate_every: 2,
+            ..cfg
+        };
+        assert_eq!(
+            (0..4).map(|s| bn_momentum(&often, s)).collect::<Vec<_>>(),
+            [1.0, 0.5, 1.0, 0.5],
+            "a window no longer than the interval"
+        );
+    }
 
     #[test]
     fn the_schedule_warms_up_then_follows_a_cosine() {

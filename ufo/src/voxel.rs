@@ -7,6 +7,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sim::{BevGrid, Frame, UNKNOWN_LABEL};
 
@@ -182,55 +183,77 @@ pub struct Voxels {
 }
 
 /// Crops and voxelises scans (each with its augmentation), keeping at most N points per voxel,
-/// voxels in order of their first point.
+/// voxels in order of their first point; the scans of a batch in parallel, merged in order.
 pub fn voxelise(cfg: &VoxelConfig, scans: &[(&ScanInput, Augment)]) -> Voxels {
     let channels = scans.first().map_or(0, |s| s.0.features.channels);
+    for (scan, _) in scans {
+        assert_eq!(
+            scan.features.channels, channels,
+            "every scan of a batch has the same feature channels"
+        );
+    }
+    let parts: Vec<Voxels> = scans
+        .par_iter()
+        .enumerate()
+        .map(|(b, &(scan, aug))| voxelise_one(cfg, b, scan, aug, channels))
+        .collect();
     let mut out = Voxels {
         batch: scans.len(),
         image_channels: channels,
         ..Default::default()
     };
+    for p in parts {
+        let base = (out.offsets.len() / 3) as u32;
+        out.coords.extend_from_slice(&p.coords);
+        out.offsets.extend_from_slice(&p.offsets);
+        out.gather.extend(p.gather.iter().map(|g| g + base));
+        out.image.extend_from_slice(&p.image);
+    }
+    out
+}
+
+/// One scan of [`voxelise`]'s batch, as batch element `b` (point rows counted from 0).
+fn voxelise_one(cfg: &VoxelConfig, b: usize, scan: &ScanInput, aug: Augment, channels: usize) -> Voxels {
+    let mut out = Voxels {
+        batch: 1,
+        image_channels: channels,
+        ..Default::default()
+    };
     let n = cfg.max_points.max(1);
-    for (b, (scan, aug)) in scans.iter().enumerate() {
-        assert_eq!(
-            scan.features.channels, channels,
-            "every scan of a batch has the same feature channels"
-        );
-        let mut index: std::collections::HashMap<[i32; 3], usize> = std::collections::HashMap::new();
-        let mut members: Vec<Vec<u32>> = Vec::new();
-        let mut feature_sum: Vec<(Vec<f32>, u32)> = Vec::new();
-        let moved: Vec<[f32; 3]> = scan.points.iter().map(|&p| aug.apply(p)).collect();
-        let heights = Heights::of_points(cfg.crop, &cfg.grid, &moved);
-        for (k, &q) in moved.iter().enumerate() {
-            let q = [q[0], q[1], heights.height(q)];
-            let Some(v) = cfg.voxel_of(q) else { continue };
-            let slot = *index.entry(v).or_insert_with(|| {
-                out.coords.push([b as i32, v[0], v[1], v[2]]);
-                members.push(Vec::new());
-                feature_sum.push((vec![0.0; channels], 0));
-                members.len() - 1
-            });
-            if members[slot].len() >= n {
-                continue;
-            }
-            let o = cfg.offset(q, v);
-            members[slot].push((out.offsets.len() / 3) as u32);
-            out.offsets.extend_from_slice(&o);
-            let px = scan.pixel[k];
-            if px != u32::MAX {
-                let f = &scan.features.data[px as usize * channels..(px as usize + 1) * channels];
-                let (sum, count) = &mut feature_sum[slot];
-                for (s, v) in sum.iter_mut().zip(f) {
-                    *s += v;
-                }
-                *count += 1;
-            }
+    let mut index: std::collections::HashMap<[i32; 3], usize> = std::collections::HashMap::new();
+    let mut members: Vec<Vec<u32>> = Vec::new();
+    let mut feature_sum: Vec<(Vec<f32>, u32)> = Vec::new();
+    let moved: Vec<[f32; 3]> = scan.points.iter().map(|&p| aug.apply(p)).collect();
+    let heights = Heights::of_points(cfg.crop, &cfg.grid, &moved);
+    for (k, &q) in moved.iter().enumerate() {
+        let q = [q[0], q[1], heights.height(q)];
+        let Some(v) = cfg.voxel_of(q) else { continue };
+        let slot = *index.entry(v).or_insert_with(|| {
+            out.coords.push([b as i32, v[0], v[1], v[2]]);
+            members.push(Vec::new());
+            feature_sum.push((vec![0.0; channels], 0));
+            members.len() - 1
+        });
+        if members[slot].len() >= n {
+            continue;
         }
-        for (m, (sum, count)) in members.iter().zip(&feature_sum) {
-            out.gather.extend((0..n).map(|i| m[i % m.len()]));
-            let scale = if *count > 0 { 1.0 / *count as f32 } else { 0.0 };
-            out.image.extend(sum.iter().map(|s| s * scale));
+        let o = cfg.offset(q, v);
+        members[slot].push((out.offsets.len() / 3) as u32);
+        out.offsets.extend_from_slice(&o);
+        let px = scan.pixel[k];
+        if px != u32::MAX {
+            let f = &scan.features.data[px as usize * channels..(px as usize + 1) * channels];
+            let (sum, count) = &mut feature_sum[slot];
+            for (s, v) in sum.iter_mut().zip(f) {
+                *s += v;
+            }
+            *count += 1;
         }
+    }
+    for (m, (sum, count)) in members.iter().zip(&feature_sum) {
+        out.gather.extend((0..n).map(|i| m[i % m.len()]));
+        let scale = if *count > 0 { 1.0 / *count as f32 } else { 0.0 };
+        out.image.extend(sum.iter().map(|s| s * scale));
     }
     out
 }

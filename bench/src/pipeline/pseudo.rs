@@ -157,20 +157,28 @@ pub fn run(
         );
         bar.set_message(name.clone());
         let visible_cfg = cfg.with_visibility_filter();
+        let has_depth = frames.iter().all(|f| !f.image.depth_m.is_empty());
+        // Frames in parallel (each one's labels are a function of the frame alone).
+        let labelled: Vec<(LabelledPoints, Option<LabelledPoints>, LabelledPoints)> = frames
+            .par_iter()
+            .map(|f| {
+                let seg = segmenter.segment(f);
+                let points = label_points(f, &cfg, &seg);
+                let visible = has_depth.then(|| label_points(f, &visible_cfg, &seg));
+                let exact = label_points_exact(f, &cfg);
+                bar.inc(1);
+                (points, visible, exact)
+            })
+            .collect();
+        bar.finish_and_clear();
         let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut visible_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
-        let has_depth = frames.iter().all(|f| !f.image.depth_m.is_empty());
-        for f in &frames {
-            let seg = segmenter.segment(f);
-            points.push(label_points(f, &cfg, &seg));
-            if has_depth {
-                visible_points.push(label_points(f, &visible_cfg, &seg));
-            }
-            exact_points.push(label_points_exact(f, &cfg));
-            bar.inc(1);
+        for (p, v, e) in labelled {
+            points.push(p);
+            visible_points.extend(v);
+            exact_points.push(e);
         }
-        bar.finish_and_clear();
         let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
         let start = Instant::now();
         let pseudo = aggregate_all(&cfg, &points, &poses);

@@ -256,6 +256,12 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
             }
         }
     }
+    if !p.sim_latency.is_empty() {
+        report.push_str(
+            "\nIn the simulation the camera renders while the LiDAR casts and the truth is rasterised \
+             (two cores shared), so those times overlap: a frame takes about the longer of the two.\n",
+        );
+    }
     report.push_str(&crate::report::html::pictures(out, &methods, audit)?);
     report.push_str(&format!(
         "\n## In Foxglove\n\nOpen `sequences/SEQUENCE.mcap` and `results/SEQUENCE.mcap` together (both files at \

@@ -116,6 +116,10 @@ pub fn train_on(
         },
     )?;
     b.finish_and_clear();
+    let profile = ufo::nn::engine::profile::take();
+    if !profile.is_empty() {
+        eprintln!("engine profile (UFO_ENGINE_PROFILE) of {label}:\n{profile}");
+    }
     ufo::train::save_weights(&model, &out.join("model.safetensors"))?;
     png::write_atomic(&out.join("config.json"), &serde_json::to_string_pretty(&net)?)?;
     png::save_atomic(&loss_plot(&label, &report), &out.join("loss.png"))?;

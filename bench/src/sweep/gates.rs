@@ -30,15 +30,35 @@ pub fn failures(g: &Gates, cells: &[Cell]) -> Vec<String> {
                 pct(Some(floor))
             ));
         }
-        // Means over seeds.
+        // Means over seeds; with two seeds or more, UFO is behind only where LiDAR-only leads
+        // by more than both spreads (the report's rule for a lead): a difference within the
+        // spread is the seeds' noise, and a gate on it flips with any change.
         if g.ufo_at_least_lidar_only {
+            let ufo_std = c.method("ufo").and_then(|m| m.mean_iou_pseudo_std);
             let lidar = c.method("lidar_only").and_then(|m| m.mean_iou_pseudo);
-            if !matches!((ufo, lidar), (Some(u), Some(l)) if u >= l) {
+            let lidar_std = c.method("lidar_only").and_then(|m| m.mean_iou_pseudo_std);
+            let behind = match (ufo, lidar) {
+                (Some(u), Some(l)) => match (ufo_std, lidar_std) {
+                    (Some(su), Some(sl)) => l - u > su.max(sl),
+                    _ => u < l,
+                },
+                _ => true,
+            };
+            if behind {
+                let with_std = |m: Option<f64>, s: Option<f64>| match s {
+                    Some(s) => format!("{} ± {:.1}", pct(m), s * 100.0),
+                    None => pct(m),
+                };
                 failures.push(format!(
-                    "cell {}: UFO mIoU {} below LiDAR-only {}",
+                    "cell {}: UFO mIoU {} behind LiDAR-only {}{}",
                     c.id,
-                    pct(ufo),
-                    pct(lidar)
+                    with_std(ufo, ufo_std),
+                    with_std(lidar, lidar_std),
+                    if ufo_std.is_some() && lidar_std.is_some() {
+                        " by more than both spreads over seeds"
+                    } else {
+                        ""
+                    }
                 ));
             }
         }
@@ -63,13 +83,22 @@ mod tests {
     use crate::sweep::file::MethodScores;
 
     fn cell(id: &str, ufo: Option<f64>, lidar: Option<f64>, pseudo: Option<f64>) -> Cell {
-        let m = |name: &str, v| MethodScores {
+        cell_with_stds(id, (ufo, None), (lidar, None), pseudo)
+    }
+
+    fn cell_with_stds(
+        id: &str,
+        ufo: (Option<f64>, Option<f64>),
+        lidar: (Option<f64>, Option<f64>),
+        pseudo: Option<f64>,
+    ) -> Cell {
+        let m = |name: &str, (v, s): (Option<f64>, Option<f64>)| MethodScores {
             method: name.into(),
             mean_iou_pseudo: v,
             accuracy_pseudo: None,
             mean_iou_exact: None,
             accuracy_exact: None,
-            mean_iou_pseudo_std: None,
+            mean_iou_pseudo_std: s,
             mean_iou_exact_std: None,
         };
         Cell {
@@ -102,5 +131,24 @@ mod tests {
         assert_eq!(f.iter().filter(|l| l.starts_with("cell missing:")).count(), 3, "{f:?}");
         assert!(gates(&g, &cells[..1]).is_ok());
         assert!(gates(&Gates::default(), &cells).is_ok(), "no gates, no failures");
+    }
+
+    #[test]
+    fn with_seeds_ufo_is_behind_only_beyond_both_spreads() {
+        let g = Gates {
+            ufo_at_least_lidar_only: true,
+            ..Gates::default()
+        };
+        // 11.0 +- 2.0 against 11.2 +- 1.4: within the spread (the CI sweep's network cell once).
+        let noise = cell_with_stds("noise", (Some(0.110), Some(0.020)), (Some(0.112), Some(0.014)), None);
+        assert!(failures(&g, &[noise]).is_empty());
+        // 10.0 +- 0.5 against 12.0 +- 1.0: LiDAR-only leads by 2.0 > 1.0.
+        let behind = cell_with_stds("behind", (Some(0.100), Some(0.005)), (Some(0.120), Some(0.010)), None);
+        let f = failures(&g, &[behind]);
+        assert_eq!(f.len(), 1, "{f:?}");
+        assert!(f[0].contains("10.0 ± 0.5") && f[0].contains("12.0 ± 1.0"), "{f:?}");
+        // One seed (no spread): the means decide.
+        let one = cell("one", Some(0.110), Some(0.112), None);
+        assert_eq!(failures(&g, &[one]).len(), 1);
     }
 }

@@ -23,7 +23,8 @@
 //! [gates]
 //! min_ufo_miou = 0.05                # against pseudo truth, every cell
 //! min_pseudo_accuracy = 0.5          # pseudo-labels against the exact world truth, eval sequences
-//! ufo_at_least_lidar_only = true     # mIoU against pseudo truth, every cell
+//! ufo_at_least_lidar_only = true     # mIoU vs pseudo truth, means over seeds: fails where
+//!                                    # LiDAR-only leads by more than both stds (one seed: means)
 //! ```
 
 pub mod file;
