@@ -521,6 +521,29 @@ fn validation_keeps_the_best_weights_and_stops_on_a_plateau() {
 }
 
 #[test]
+fn training_and_its_validations_are_the_same_run_after_run() {
+    // burn's running statistics keep one value per updating thread and average them: a
+    // training step that ran on whichever pool worker picked it up (as it once did, inside
+    // `rayon::join`) made the validation losses of identical runs differ.
+    let net = ci_net(Variant::Ufo);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let held_out: Vec<TrainSample> = (4..6).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = TrainConfig {
+        validate_every: 1,
+        ..TrainConfig::tiny(12)
+    };
+    let runs: Vec<Vec<f32>> = (0..3)
+        .map(|_| {
+            let (_, report) = train(&net, &cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
+            report.validation.iter().map(|v| v.loss).collect()
+        })
+        .collect();
+    assert_eq!(runs[0].len(), 12);
+    assert_eq!(runs[0], runs[1], "validation losses of identical runs");
+    assert_eq!(runs[0], runs[2], "validation losses of identical runs");
+}
+
+#[test]
 fn inference_is_as_good_as_training_after_a_short_run() {
     // BatchNorm's exponential running statistics (momentum 0.1, from (0, 1)) trail a network
     // trained at a high rate by tens of steps: on the CI scenario, 30 steps left inference at a

@@ -665,7 +665,7 @@ pub fn train(
     validation: &[TrainSample],
     checkpoints: Option<&Path>,
     stop_after: Option<usize>,
-    on_step: &mut dyn FnMut(StepReport),
+    on_step: &mut (dyn FnMut(StepReport) + Send),
 ) -> Result<(FusionNet, TrainReport), TrainError> {
     if samples.is_empty() {
         return Err(TrainError::NoSamples);
@@ -754,101 +754,110 @@ pub fn train(
     } else {
         Vec::new()
     };
-    let mut prepared: Option<Batch> = None;
-    while step < total && !stopped_early {
-        if stop_after.is_some_and(|n| step - start_step >= n) {
-            break;
-        }
-        let t0 = std::time::Instant::now();
-        // The next step's batch is prepared beside this step (it depends on the step number
-        // only), on whichever core the step's kernels leave idle.
-        let batch = prepared
-            .take()
-            .unwrap_or_else(|| Batch::of_step(net_cfg, cfg, samples, step));
-        let ((next, value, frames), upcoming) = rayon::join(
-            || step_on(model, &mut optim, net_cfg, cfg, &batch, step),
-            || (step + 1 < total).then(|| Batch::of_step(net_cfg, cfg, samples, step + 1)),
-        );
-        prepared = upcoming;
-        model = next;
-        let rate = cfg.schedule.rate(cfg.learning_rate, step, total);
-        losses.push(value);
-        frames_this_run += frames;
-        step += 1;
-        if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
-            // The running statistics are the last batches' mean (bn_momentum).
-            let loss = validation_loss_on(&model.clone().valid(), net_cfg, &held_out);
-            let best_loss = validations
-                .iter()
-                .filter(|v| Some(v.step) == best_step)
-                .map(|v| v.loss)
-                .next();
-            validations.push(Validation { step, loss });
-            match best_loss {
-                Some(b) if loss >= b * (1.0 - cfg.min_improvement as f32) => {
-                    since_best += 1;
-                    if loss < b {
+    // The whole loop is one job on one pool worker, so every step runs on the same thread:
+    // burn's running statistics keep one value per updating thread and average them, and
+    // steps on whichever worker picked each up made identical runs' validations differ.
+    let start_model = model;
+    let model = rayon::scope(|_| -> Result<FusionNet, TrainError> {
+        let mut model = start_model;
+        let mut prepared: Option<Batch> = None;
+        while step < total && !stopped_early {
+            if stop_after.is_some_and(|n| step - start_step >= n) {
+                break;
+            }
+            let t0 = std::time::Instant::now();
+            // The next step's batch is prepared beside this step (it depends on the step number
+            // only), a rayon task run when the step's kernels leave a core idle; the step itself
+            // runs on this loop's thread (`rayon::join` runs its first half on the caller).
+            let batch = prepared
+                .take()
+                .unwrap_or_else(|| Batch::of_step(net_cfg, cfg, samples, step));
+            let ((next, value, frames), upcoming) = rayon::join(
+                || step_on(model, &mut optim, net_cfg, cfg, &batch, step),
+                || (step + 1 < total).then(|| Batch::of_step(net_cfg, cfg, samples, step + 1)),
+            );
+            prepared = upcoming;
+            model = next;
+            let rate = cfg.schedule.rate(cfg.learning_rate, step, total);
+            losses.push(value);
+            frames_this_run += frames;
+            step += 1;
+            if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
+                // The running statistics are the last batches' mean (bn_momentum).
+                let loss = validation_loss_on(&model.clone().valid(), net_cfg, &held_out);
+                let best_loss = validations
+                    .iter()
+                    .filter(|v| Some(v.step) == best_step)
+                    .map(|v| v.loss)
+                    .next();
+                validations.push(Validation { step, loss });
+                match best_loss {
+                    Some(b) if loss >= b * (1.0 - cfg.min_improvement as f32) => {
+                        since_best += 1;
+                        if loss < b {
+                            best_step = Some(step);
+                            best = Some(weights_bytes(&model)?);
+                        }
+                    }
+                    _ => {
                         best_step = Some(step);
+                        since_best = 0;
                         best = Some(weights_bytes(&model)?);
                     }
                 }
-                _ => {
-                    best_step = Some(step);
-                    since_best = 0;
-                    best = Some(weights_bytes(&model)?);
-                }
+                stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && step < total;
             }
-            stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && step < total;
-        }
-        on_step(StepReport {
-            step,
-            total,
-            loss: value,
-            learning_rate: rate,
-            frames_per_s: frames as f64 / t0.elapsed().as_secs_f64().max(1e-9),
-            validation_loss: validations.last().map(|v| v.loss),
-        });
-        if (step % cfg.checkpoint_every.max(1) == 0 || step == total || stopped_early)
-            && let Some(dir) = checkpoints
-        {
-            sync_running_statistics(&model);
-            save_weights(&model, &dir.join("model.safetensors"))?;
-            if let Some(b) = &best {
-                let path = dir.join("best.safetensors");
-                sim::fs::write_atomic(&path, b).map_err(|e| TrainError::Checkpoint {
+            on_step(StepReport {
+                step,
+                total,
+                loss: value,
+                learning_rate: rate,
+                frames_per_s: frames as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+                validation_loss: validations.last().map(|v| v.loss),
+            });
+            if (step % cfg.checkpoint_every.max(1) == 0 || step == total || stopped_early)
+                && let Some(dir) = checkpoints
+            {
+                sync_running_statistics(&model);
+                save_weights(&model, &dir.join("model.safetensors"))?;
+                if let Some(b) = &best {
+                    let path = dir.join("best.safetensors");
+                    sim::fs::write_atomic(&path, b).map_err(|e| TrainError::Checkpoint {
+                        path,
+                        message: e.to_string(),
+                    })?;
+                }
+                let state = CheckpointState {
+                    step,
+                    net: net_cfg.clone(),
+                    train: cfg.clone(),
+                    losses: losses.clone(),
+                    validation: validations.clone(),
+                    best_step,
+                    since_best,
+                    data: Some(fingerprint),
+                    param_ids: param_ids(&model),
+                };
+                let path = dir.join("optimizer.bpk");
+                let bytes = optim.into_bytes().map_err(|e| TrainError::Checkpoint {
+                    path: path.clone(),
+                    message: format!("{e:?}"),
+                })?;
+                sim::fs::write_atomic(&path, &bytes).map_err(|e| TrainError::Checkpoint {
                     path,
                     message: e.to_string(),
                 })?;
+                let path = dir.join("state.json");
+                sim::fs::write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(
+                    |e| TrainError::Checkpoint {
+                        path,
+                        message: e.to_string(),
+                    },
+                )?;
             }
-            let state = CheckpointState {
-                step,
-                net: net_cfg.clone(),
-                train: cfg.clone(),
-                losses: losses.clone(),
-                validation: validations.clone(),
-                best_step,
-                since_best,
-                data: Some(fingerprint),
-                param_ids: param_ids(&model),
-            };
-            let path = dir.join("optimizer.bpk");
-            let bytes = optim.into_bytes().map_err(|e| TrainError::Checkpoint {
-                path: path.clone(),
-                message: format!("{e:?}"),
-            })?;
-            sim::fs::write_atomic(&path, &bytes).map_err(|e| TrainError::Checkpoint {
-                path,
-                message: e.to_string(),
-            })?;
-            let path = dir.join("state.json");
-            sim::fs::write_atomic(&path, serde_json::to_string(&state).expect("state json").as_bytes()).map_err(
-                |e| TrainError::Checkpoint {
-                    path,
-                    message: e.to_string(),
-                },
-            )?;
         }
-    }
+        Ok(model)
+    })?;
     if best.is_none() && step > start_step {
         // No validation chose the weights: the last ones, with precise statistics.
         precise_batch_norm(&model, net_cfg, cfg, samples, step);
