@@ -33,7 +33,7 @@ pub use class::{Class, UNKNOWN_LABEL};
 pub use frame::{BevTruth, Frame};
 pub use grid::GridSpec;
 pub use scenario::{Scenario, ScenarioError, ScenarioSpec};
-pub use sensor::camera::{CameraError, CameraFrame, CameraModel, CameraRenderer};
+pub use sensor::camera::{CameraError, CameraFrame, CameraModel, CameraRenderer, Exposure, Look};
 pub use sensor::lidar::{LidarModel, LidarPoint, Scan};
 pub use world::{ActorAt, Object, ObjectKind, World, WorldHit, WorldMesh};
 

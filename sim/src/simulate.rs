@@ -5,6 +5,7 @@ use crate::bev::{BevGrid, rasterize_truth};
 use crate::drive::{Drive, Route, drive};
 use crate::frame::{BevTruth, Frame};
 use crate::scenario::spec::ScenarioSpec;
+use crate::sensor::camera::light::{Exposure, Look};
 use crate::sensor::camera::model::CameraModel;
 use crate::sensor::camera::render::{CameraError, CameraRenderer};
 use crate::sensor::lidar::model::LidarModel;
@@ -27,14 +28,10 @@ pub struct Simulator<'w> {
 impl<'w> Simulator<'w> {
     /// Opens the camera renderer for a world.
     pub fn new(world: &'w World, spec: &ScenarioSpec) -> Result<Simulator<'w>, CameraError> {
-        let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
+        let lidar =
+            LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz).with_wetness(spec.weather.wetness);
         let camera = CameraModel::from_spec(&spec.sensors.camera);
-        let renderer = CameraRenderer::new(
-            world,
-            &camera,
-            spec.sensors.camera.sun_elevation_deg,
-            spec.sensors.camera.sun_azimuth_deg,
-        )?;
+        let renderer = CameraRenderer::new(world, &camera, &Look::from_spec(spec))?;
         Ok(Simulator {
             world,
             lidar,
@@ -75,12 +72,19 @@ impl<'w> Simulator<'w> {
         // to the caster.
         let (world, lidar, grid) = (self.world, &self.lidar, &self.grid);
         let renderer = &mut self.renderer;
+        let exposure = Exposure::for_sequence(&self.spec, sequence);
         // The render on a thread of its own (it mostly waits for llvmpipe's threads), the
         // caster on the whole rayon pool.
         let ((scan, labels, lidar_ms, truth_ms), (image, camera_ms)) = std::thread::scope(|s| {
             let camera = s.spawn(|| {
                 let t = std::time::Instant::now();
-                let image = renderer.render(world, &poses.exact_world_from_lidar, poses.stamp_s);
+                let image = renderer.render(
+                    world,
+                    &poses.exact_world_from_lidar,
+                    poses.stamp_s,
+                    &exposure,
+                    crate::rng::mix(seed, 0xCA3E),
+                );
                 (image, ms(t))
             });
             let t0 = std::time::Instant::now();

@@ -2,7 +2,7 @@
 
 use parry3d::math::Pose;
 use sim::sensor::lidar::scan::cast_scan;
-use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scenario, World};
+use sim::{CameraModel, CameraRenderer, Class, Exposure, LidarModel, Look, Scenario, World};
 
 fn road_pose(world: &World, k: usize, height_m: f32) -> Pose {
     world.pose_on_road(k, height_m).expect("a road")
@@ -16,12 +16,14 @@ fn lidar_points_project_onto_pixels_of_their_class() {
     let world = World::generate(&scenario.spec.world);
     let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
     let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
-    let mut renderer = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("a graphics adapter");
+    let mut renderer = CameraRenderer::new(&world, &camera, &Look::default()).expect("a graphics adapter");
     let (mut checked, mut agree, mut occluded) = (0usize, 0usize, 0usize);
     for k in [0, 300, 600] {
         let pose = road_pose(&world, k, lidar.base_from_lidar.translation.z);
         let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, 1);
-        let frame = renderer.render(&world, &pose, 0.0).expect("render");
+        let frame = renderer
+            .render(&world, &pose, 0.0, &Exposure::NEUTRAL, 3)
+            .expect("render");
         for p in scan.returns() {
             let Some((u, v, depth)) = camera.project(p.position()) else {
                 continue;
@@ -58,11 +60,11 @@ fn renders_are_bit_identical_across_runs() {
     let world = World::generate(&scenario.spec.world);
     let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
     let pose = road_pose(&world, 10, 1.9);
-    let mut a = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("adapter");
-    let first = a.render(&world, &pose, 0.5).expect("render");
-    let again = a.render(&world, &pose, 0.5).expect("render");
-    let mut b = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("adapter");
-    let other = b.render(&world, &pose, 0.5).expect("render");
+    let mut a = CameraRenderer::new(&world, &camera, &Look::default()).expect("adapter");
+    let first = a.render(&world, &pose, 0.5, &Exposure::NEUTRAL, 3).expect("render");
+    let again = a.render(&world, &pose, 0.5, &Exposure::NEUTRAL, 3).expect("render");
+    let mut b = CameraRenderer::new(&world, &camera, &Look::default()).expect("adapter");
+    let other = b.render(&world, &pose, 0.5, &Exposure::NEUTRAL, 3).expect("render");
     assert_eq!(first, again);
     assert_eq!(first, other);
     // A real image: sky (void) on top, ground below, several classes.
@@ -74,4 +76,73 @@ fn renders_are_bit_identical_across_runs() {
     }
     assert!(seen.iter().filter(|&&s| s).count() >= 4, "classes seen: {seen:?}");
     assert!(first.depth_m.iter().any(|&d| d > 1.0));
+}
+
+/// The light: with sun shadows some ground pixels fall to the sky's light alone and none gets
+/// brighter; the labels do not change; under a fully overcast sky there is no sun, so shadows
+/// on or off give the same image; doubling the exposure doubles every unclipped value.
+#[test]
+fn shadows_darken_without_touching_labels_and_exposure_scales_values() {
+    let scenario = Scenario::embedded_default();
+    let world = World::generate(&scenario.spec.world);
+    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
+    // The pose of `ufo-bench scan`: a tall tree's shadow falls across the road ahead.
+    let pose = road_pose(&world, 0, 1.9);
+    let render = |look: &Look, exposure: &Exposure| {
+        let mut r = CameraRenderer::new(&world, &camera, look).expect("adapter");
+        r.render(&world, &pose, 0.0, exposure, 1).expect("render")
+    };
+    let lit = Look::clear(45.0, 30.0);
+    let flat = Look {
+        shadows: false,
+        ..lit.clone()
+    };
+    let (with, without) = (render(&lit, &Exposure::NEUTRAL), render(&flat, &Exposure::NEUTRAL));
+    assert_eq!(with.label, without.label, "shadows change no label");
+    let luma = |p: &[u8]| p.iter().map(|&v| v as u32).sum::<u32>();
+    let (mut darker, mut brighter) = (0usize, 0usize);
+    for (i, (a, b)) in with.rgb.chunks(3).zip(without.rgb.chunks(3)).enumerate() {
+        let ground = matches!(
+            Class::from_index(with.label[i]),
+            Some(Class::Road | Class::Grass | Class::Dirt)
+        );
+        if luma(a) + 3 < luma(b) {
+            darker += ground as usize;
+        }
+        if luma(a) > luma(b) + 3 {
+            brighter += 1;
+        }
+    }
+    let pixels = with.label.len();
+    eprintln!("shadowed ground pixels: {darker} of {pixels}; brighter: {brighter}");
+    assert!(darker > pixels / 100, "a shadow on the ground: {darker} pixels");
+    assert_eq!(brighter, 0, "shadows only take light away");
+
+    let overcast = Look {
+        overcast: 1.0,
+        ..lit.clone()
+    };
+    let no_shadow_pass = Look {
+        shadows: false,
+        ..overcast.clone()
+    };
+    assert_eq!(
+        render(&overcast, &Exposure::NEUTRAL).rgb,
+        render(&no_shadow_pass, &Exposure::NEUTRAL).rgb,
+        "no sun, no shadows"
+    );
+
+    let double = Exposure { gain_rgb: [2.0; 3] };
+    let bright = render(&flat, &double);
+    let mut compared = 0;
+    for (&a, &b) in bright.rgb.iter().zip(&without.rgb) {
+        if b < 120 {
+            assert!(
+                (a as i32 - 2 * b as i32).abs() <= 2,
+                "{b} exposed twice as long gives {a}"
+            );
+            compared += 1;
+        }
+    }
+    assert!(compared > pixels, "{compared} values compared");
 }

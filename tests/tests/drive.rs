@@ -68,12 +68,12 @@ fn same_scenario_same_drive() {
 fn actors_move_between_frames_and_are_dynamic_in_lidar_and_camera() {
     use parry3d::math::{Pose, Rot3, Vector};
     use sim::sensor::lidar::scan::cast_scan;
-    use sim::{CameraModel, CameraRenderer, Class};
+    use sim::{CameraModel, CameraRenderer, Class, Exposure, Look};
     let scenario = Scenario::embedded_ci();
     let world = World::generate(&scenario.spec.world);
     let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
     let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
-    let mut renderer = CameraRenderer::new(&world, &camera, 45.0, 30.0).expect("a graphics adapter");
+    let mut renderer = CameraRenderer::new(&world, &camera, &Look::default()).expect("a graphics adapter");
     // A LiDAR standing 7 m behind the first actor at t = 0, looking at it.
     let ([x, y], yaw) = world.actors[0].planar_pose_at(0.0);
     let (px, py) = (x - 7.0 * yaw.cos() + 0.0013, y - 7.0 * yaw.sin() + 0.0017);
@@ -102,7 +102,9 @@ fn actors_move_between_frames_and_are_dynamic_in_lidar_and_camera() {
         moved > 0.3 * speed && moved < 1.0 * speed,
         "the actor's points moved {moved} m in 0.5 s at {speed} m/s"
     );
-    let frame = renderer.render(&world, &pose, 0.0).expect("render");
+    let frame = renderer
+        .render(&world, &pose, 0.0, &Exposure::NEUTRAL, 1)
+        .expect("render");
     let dynamic = frame.label.iter().filter(|&&c| c == Class::Dynamic.index()).count();
     assert!(dynamic > 50, "{dynamic} dynamic pixels in the camera");
 }

@@ -76,6 +76,33 @@ mod model {
         LidarModel::from_spec(&LidarSpec::default(), 10.0)
     }
 
+    /// Wet grass returns 30% less light at wetness 0.5: on flat grass the intensity of every
+    /// return falls by that factor and the intensity-dependent dropout takes more returns.
+    #[test]
+    fn wet_ground_returns_less_light_and_drops_more() {
+        let world = flat_world();
+        let pose = parry3d::math::Pose::from_translation(parry3d::math::Vector::new(0.0, 0.0, 1.9));
+        let dry = os1();
+        let wet = os1().with_wetness(0.5);
+        let (a, b) = (
+            cast_scan(&world, &dry.clone().noiseless(), &|_| pose, 0.0, 5),
+            cast_scan(&world, &wet.clone().noiseless(), &|_| pose, 0.0, 5),
+        );
+        for (p, q) in a.points.iter().zip(&b.points) {
+            assert_eq!(p.range_m, q.range_m);
+            assert!(
+                (q.intensity - 0.7 * p.intensity).abs() < 1e-5,
+                "{} vs {}",
+                q.intensity,
+                p.intensity
+            );
+        }
+        let count = |m: &LidarModel| cast_scan(&world, m, &|_| pose, 0.0, 5).returns().count();
+        let (n_dry, n_wet) = (count(&dry), count(&wet));
+        eprintln!("returns: dry {n_dry}, wet {n_wet}");
+        assert!(n_wet < n_dry, "wet ground drops more returns: {n_wet} vs {n_dry}");
+    }
+
     #[test]
     fn presets_follow_the_datasheets() {
         let m = os1();

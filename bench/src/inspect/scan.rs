@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 use sim::parry3d::math::Pose;
+use sim::sensor::camera::{Exposure, Look};
 use sim::sensor::lidar::scan::{cast_hits, cast_scan, class_histogram};
 use sim::{CameraModel, CameraRenderer, Class, LidarModel, Scan, Scenario, World};
 
@@ -46,7 +47,7 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32, export: &Export) -> Result
         "{}: scan needs a road to stand on (world.roads.loops >= 1)",
         scenario.origin
     );
-    let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz);
+    let lidar = LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz).with_wetness(spec.weather.wetness);
     let camera = CameraModel::from_spec(&spec.sensors.camera);
     let k = (s_m.max(0.0) / sim::world::road::ROAD_SAMPLE_M) as usize;
     let pose = world
@@ -57,16 +58,12 @@ pub fn run(scenario: &Scenario, out: &Path, s_m: f32, export: &Export) -> Result
     let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, spec.world.seed);
     let lidar_ms = start.elapsed().as_secs_f64() * 1e3;
     write_arrays(&world, &lidar, &pose, export)?;
-    let mut renderer = CameraRenderer::new(
-        &world,
-        &camera,
-        spec.sensors.camera.sun_elevation_deg,
-        spec.sensors.camera.sun_azimuth_deg,
-    )?;
-    let mut frame = renderer.render(&world, &pose, 0.0)?; // warm-up (shader compilation)
+    let mut renderer = CameraRenderer::new(&world, &camera, &Look::from_spec(spec))?;
+    let exposure = Exposure::for_sequence(spec, 0);
+    let mut frame = renderer.render(&world, &pose, 0.0, &exposure, spec.world.seed)?; // warm-up (shader compilation)
     let start = Instant::now();
     for _ in 0..10 {
-        frame = renderer.render(&world, &pose, 0.0)?;
+        frame = renderer.render(&world, &pose, 0.0, &exposure, spec.world.seed)?;
     }
     let camera_ms = start.elapsed().as_secs_f64() * 1e3 / 10.0;
 

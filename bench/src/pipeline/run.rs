@@ -239,6 +239,9 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     report.push_str(&results_section(&rows));
     report.push_str("\n## Pseudo-label audit\n\n");
     report.push_str(&audit_table(audit));
+    if let Some(section) = table::segmentation_section(&out.join("pseudo").join("segmentation.json")) {
+        report.push_str(&section);
+    }
     report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
     for l in &p.sim_latency {
         report.push_str(&format!(

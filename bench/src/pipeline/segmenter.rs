@@ -2,6 +2,7 @@
 //! on the `train_*` recordings; its files (`segmenter.json`, `segnet.safetensors`) so that
 //! `train` and `predict` rebuild the same one.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
@@ -146,6 +147,10 @@ pub struct SegmentationReport {
     pub held_out_accuracy: Option<f64>,
     pub colour_classifier_mean_iou: Option<f64>,
     pub colour_classifier_accuracy: Option<f64>,
+    /// IoU per class on the held-out frames (classes absent there: null), network and colour
+    /// classifier.
+    pub held_out_class_iou: BTreeMap<String, Option<f64>>,
+    pub colour_classifier_class_iou: BTreeMap<String, Option<f64>>,
 }
 
 /// Trains the segmentation network on the `train_*` recordings and scores it on the others.
@@ -208,6 +213,11 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
         held_out_accuracy: net.overall_accuracy(),
         colour_classifier_mean_iou: base.mean_iou(),
         colour_classifier_accuracy: base.overall_accuracy(),
+        held_out_class_iou: Class::ALL.iter().map(|c| (c.name().to_string(), net.iou(*c))).collect(),
+        colour_classifier_class_iou: Class::ALL
+            .iter()
+            .map(|c| (c.name().to_string(), base.iou(*c)))
+            .collect(),
     };
     std::fs::create_dir_all(out)?;
     png::write_atomic(&out.join("segmentation.json"), &serde_json::to_string_pretty(&report)?)?;

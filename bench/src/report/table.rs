@@ -168,3 +168,41 @@ pub fn count(n: usize, noun: &str) -> String {
         format!("{n} {noun}s")
     }
 }
+
+/// The report's section on the image segmentation network against the per-pixel colour
+/// classifier, from the `segmentation.json` a run with `--segmenter network` writes (`None`
+/// without one).
+pub fn segmentation_section(path: &std::path::Path) -> Option<String> {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
+    let f = |key: &str| v.get(key).and_then(|x| x.as_f64());
+    let mut s = format!(
+        "\n## Image segmentation (held-out frames of the evaluation sequences)\n\n\
+         The segmentation network (trained on {} images of the training sequences, {:.0} s) against \
+         a per-pixel colour classifier fitted on the same images (the most frequent class of each \
+         16^3 colour bin): what the image tells beyond its colours.\n\n\
+         | segmenter | mIoU | accuracy |\n|---|---|---|\n\
+         | network | {} | {} |\n| colour classifier | {} | {} |\n",
+        v.get("training_images").and_then(|x| x.as_u64()).unwrap_or(0),
+        f("training_s").unwrap_or(0.0),
+        pct(f("held_out_mean_iou")),
+        pct(f("held_out_accuracy")),
+        pct(f("colour_classifier_mean_iou")),
+        pct(f("colour_classifier_accuracy")),
+    );
+    if let (Some(net), Some(colour)) = (
+        v.get("held_out_class_iou").and_then(|x| x.as_object()),
+        v.get("colour_classifier_class_iou").and_then(|x| x.as_object()),
+    ) {
+        s.push_str("\n| class | network IoU | colour classifier IoU |\n|---|---|---|\n");
+        for c in sim::Class::ALL {
+            let get = |m: &serde_json::Map<String, serde_json::Value>| m.get(c.name()).and_then(|x| x.as_f64());
+            s.push_str(&format!(
+                "| {} | {} | {} |\n",
+                c.name(),
+                pct(get(net)),
+                pct(get(colour))
+            ));
+        }
+    }
+    Some(s)
+}

@@ -78,6 +78,12 @@ pub struct Cell {
     /// Pseudo-label accuracy and mIoU against the exact world truth, eval sequences.
     pub pseudo_accuracy: Option<f64>,
     pub pseudo_miou: Option<f64>,
+    /// With the segmentation network: its held-out mIoU on the images and the colour
+    /// classifier's (`pseudo/segmentation.json`).
+    #[serde(default)]
+    pub segmentation_miou: Option<f64>,
+    #[serde(default)]
+    pub colour_classifier_miou: Option<f64>,
 }
 
 impl Cell {
@@ -276,6 +282,23 @@ mod tests {
     fn axes(text: &str) -> Vec<Axis> {
         let file: SweepFile = toml::from_str(&format!("scenario = \"ci\"\n{text}")).expect("sweep file");
         file.axes
+    }
+
+    #[test]
+    fn every_shipped_sweep_plans_into_checked_cells() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../sweeps");
+        let mut planned = 0;
+        for entry in std::fs::read_dir(&dir).expect("sweeps/") {
+            let file = entry.expect("entry").path();
+            if file.extension().is_some_and(|e| e == "toml") {
+                let sweep = SweepFile::load(&file).unwrap_or_else(|e| panic!("{e:#}"));
+                let base = sweep.base_scenario(&file).unwrap_or_else(|e| panic!("{e:#}"));
+                let cells = sweep.plan(&file, &base).unwrap_or_else(|e| panic!("{e:#}"));
+                assert!(!cells.is_empty(), "{}", file.display());
+                planned += 1;
+            }
+        }
+        assert!(planned >= 4, "{planned} sweep files");
     }
 
     #[test]

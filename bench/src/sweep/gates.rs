@@ -108,6 +108,8 @@ mod tests {
             converged: true,
             pseudo_accuracy: pseudo,
             pseudo_miou: None,
+            segmentation_miou: None,
+            colour_classifier_miou: None,
         }
     }
 

@@ -24,9 +24,9 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
         ));
         csv.push_str(&format!(",{m}_miou_pseudo,{m}_acc_pseudo,{m}_miou_exact,{m}_acc_exact"));
     }
-    md.push_str(" pseudo-label Acc | pseudo-label mIoU |\n|");
-    csv.push_str(",pseudo_acc,pseudo_miou\n");
-    md.push_str(&"---|".repeat(fields.len() + 4 * methods.len() + 2));
+    md.push_str(" pseudo-label Acc | pseudo-label mIoU | image seg. mIoU | colour classifier mIoU |\n|");
+    csv.push_str(",pseudo_acc,pseudo_miou,segmentation_miou,colour_classifier_miou\n");
+    md.push_str(&"---|".repeat(fields.len() + 4 * methods.len() + 4));
     md.push('\n');
     let num = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
     for c in cells {
@@ -48,8 +48,20 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
                 num(m.accuracy_exact)
             ));
         }
-        md.push_str(&format!(" {} | {} |\n", pct(c.pseudo_accuracy), pct(c.pseudo_miou)));
-        csv.push_str(&format!(",{},{}\n", num(c.pseudo_accuracy), num(c.pseudo_miou)));
+        md.push_str(&format!(
+            " {} | {} | {} | {} |\n",
+            pct(c.pseudo_accuracy),
+            pct(c.pseudo_miou),
+            pct(c.segmentation_miou),
+            pct(c.colour_classifier_miou)
+        ));
+        csv.push_str(&format!(
+            ",{},{},{},{}\n",
+            num(c.pseudo_accuracy),
+            num(c.pseudo_miou),
+            num(c.segmentation_miou),
+            num(c.colour_classifier_miou)
+        ));
     }
     println!("{md}");
     png::write_atomic(&out.join("sweep.md"), &md)?;
@@ -87,21 +99,36 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
                     ys,
                 });
             }
-            let ys = (0..axis.values.len())
-                .map(|vi| {
-                    let v: Vec<f64> = cells
-                        .iter()
-                        .filter(|c| c.values[ai] == axis.values[vi])
-                        .filter_map(|c| c.pseudo_miou)
-                        .collect();
-                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-                })
-                .collect();
+            let mean_of = |f: &dyn Fn(&Cell) -> Option<f64>| -> Vec<Option<f64>> {
+                (0..axis.values.len())
+                    .map(|vi| {
+                        let v: Vec<f64> = cells
+                            .iter()
+                            .filter(|c| c.values[ai] == axis.values[vi])
+                            .filter_map(f)
+                            .collect();
+                        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                    })
+                    .collect()
+            };
             lines.push(Line {
                 name: "pseudo-labels mIoU (vs exact)".into(),
                 colour: [120, 120, 120],
-                ys,
+                ys: mean_of(&|c| c.pseudo_miou),
             });
+            // The images' segmenters (against the exact label images), where a network segments.
+            if cells.iter().any(|c| c.segmentation_miou.is_some()) {
+                lines.push(Line {
+                    name: "image segmentation mIoU".into(),
+                    colour: [23, 190, 207],
+                    ys: mean_of(&|c| c.segmentation_miou),
+                });
+                lines.push(Line {
+                    name: "colour classifier mIoU".into(),
+                    colour: [188, 189, 34],
+                    ys: mean_of(&|c| c.colour_classifier_miou),
+                });
+            }
             let img = plot(
                 &format!("mIoU vs {} truth, by {}", truth, axis.field),
                 &axis.values,

@@ -176,6 +176,7 @@ impl Checker<'_> {
         self.drive(&s.drive);
         self.lidar(&s.sensors.lidar);
         self.camera(&s.sensors.camera);
+        self.weather(&s.weather);
         self.range_u("split.train_sequences", s.split.train_sequences, 1, 64);
         self.range_u("split.eval_sequences", s.split.eval_sequences, 1, 16);
         self.across(s);
@@ -410,6 +411,18 @@ impl Checker<'_> {
         }
         self.range("sensors.camera.sun_elevation_deg", c.sun_elevation_deg, 0.0, 90.0);
         self.range("sensors.camera.sun_azimuth_deg", c.sun_azimuth_deg, -360.0, 360.0);
+        self.range("sensors.camera.exposure_ev", c.exposure_ev, -4.0, 4.0);
+        self.range("sensors.camera.exposure_jitter_ev", c.exposure_jitter_ev, 0.0, 3.0);
+        self.range("sensors.camera.white_balance_jitter", c.white_balance_jitter, 0.0, 0.5);
+        self.range("sensors.camera.shot_noise", c.shot_noise, 0.0, 0.2);
+        self.range("sensors.camera.read_noise", c.read_noise, 0.0, 0.1);
+        self.range("sensors.camera.blur_px", c.blur_px, 0.0, 3.0);
+        self.range("sensors.camera.vignetting", c.vignetting, 0.0, 0.9);
+    }
+
+    fn weather(&mut self, w: &WeatherSpec) {
+        self.range("weather.overcast", w.overcast, 0.0, 1.0);
+        self.range("weather.wetness", w.wetness, 0.0, 1.0);
     }
 }
 

@@ -27,6 +27,9 @@ pub struct ScenarioSpec {
     /// LiDAR and camera.
     #[serde(default)]
     pub sensors: SensorsSpec,
+    /// Cloud cover and wet ground: the light the camera sees, the returns the LiDAR loses.
+    #[serde(default)]
+    pub weather: WeatherSpec,
     /// Sequences for training and evaluation.
     #[serde(default)]
     pub split: SplitSpec,
@@ -451,6 +454,29 @@ pub struct CameraSpec {
     pub sun_elevation_deg: f32,
     /// Sun azimuth from world x towards world y, degrees, in [-360, 360]. Default: 30.
     pub sun_azimuth_deg: f32,
+    /// Shadows cast by the sun (trees, bushes, buildings, every object and actor; a shadow map
+    /// over the 120 m square ahead of the camera). Default: true.
+    pub shadows: bool,
+    /// Exposure of every sequence, stops (EV; +1 doubles the light), in [-4, 4]. Default: 0.
+    pub exposure_ev: f32,
+    /// Each sequence's exposure departs from `exposure_ev` by a uniform draw in
+    /// [-jitter, +jitter] stops (auto-exposure settling differently), in [0, 3]. Default: 0.5.
+    pub exposure_jitter_ev: f32,
+    /// Each sequence's white balance: the red and blue gains depart from 1 by uniform draws in
+    /// [-jitter, +jitter] (green stays 1), in [0, 0.5]. Default: 0.08.
+    pub white_balance_jitter: f32,
+    /// Shot noise: a pixel of value v in [0, 1] gets Gaussian noise of variance
+    /// `shot_noise^2 * v` (photon counting), in [0, 0.2]. Default: 0.03.
+    pub shot_noise: f32,
+    /// Read noise: Gaussian of this standard deviation on every pixel and channel (in units of
+    /// full scale), in [0, 0.1]. Default: 0.01.
+    pub read_noise: f32,
+    /// Optical blur: the standard deviation of a Gaussian point spread, pixels, in [0, 3].
+    /// Default: 0.5.
+    pub blur_px: f32,
+    /// Lens vignetting: the share of light lost at the image corners (cos^4-like fall-off), in
+    /// [0, 0.9]. Default: 0.3.
+    pub vignetting: f32,
 }
 
 impl Default for CameraSpec {
@@ -466,8 +492,29 @@ impl Default for CameraSpec {
             lidar_from_camera_rpy_deg: [0.0, 5.0, 0.0],
             sun_elevation_deg: 45.0,
             sun_azimuth_deg: 30.0,
+            shadows: true,
+            exposure_ev: 0.0,
+            exposure_jitter_ev: 0.5,
+            white_balance_jitter: 0.08,
+            shot_noise: 0.03,
+            read_noise: 0.01,
+            blur_px: 0.5,
+            vignetting: 0.3,
         }
     }
+}
+
+/// The weather: sky and ground.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WeatherSpec {
+    /// Cloud cover, in [0, 1]: 0 a clear sky (direct sun, hard shadows), 1 overcast (grey sky,
+    /// soft light from the whole sky, no shadows). Default: 0.
+    pub overcast: f32,
+    /// Wet ground after rain, in [0, 1]: soil, road, grass and rubble darken and turn specular
+    /// in the camera, and return less of the LiDAR's light (its dropout follows from the
+    /// intensity). Default: 0.
+    pub wetness: f32,
 }
 
 /// Where the evaluation sequences are driven.

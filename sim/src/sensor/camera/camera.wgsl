@@ -1,4 +1,5 @@
-// The camera pass: one draw writes RGB, the exact class id and the metric depth.
+// The camera: a shadow pass from the sun (depth only), then one draw writes RGB, the exact
+// class id and the metric depth.
 //
 // The CLASS_* and MAT_* constants are not declared here: `mesh::shader_constants` prepends
 // them, generated from `Class` and `mesh::material`, so the ids are defined once.
@@ -18,12 +19,40 @@ struct Frame {
     intrinsics: vec4<f32>,
     // grid origin x, y, cell size, samples along x
     grid: vec4<f32>,
-    // samples along y, unused...
+    // samples along y, image width, image height, unused
     grid2: vec4<f32>,
+    // clip space of the sun's shadow map
+    light_view_proj: mat4x4<f32>,
+    // direct sun rgb; w: 1 with shadows
+    sun_rgb: vec4<f32>,
+    // sky light on an upward surface; w: wetness of the ground
+    ambient: vec4<f32>,
+    // horizon colour (and haze); w: cloud cover
+    horizon: vec4<f32>,
+    // zenith colour; w: vignetting
+    zenith: vec4<f32>,
+    // exposure and white balance gain per channel
+    exposure: vec4<f32>,
 };
 
 @group(0) @binding(0) var<uniform> frame: Frame;
 @group(0) @binding(1) var ground_class: texture_2d<u32>;
+@group(0) @binding(2) var shadow_map: texture_depth_2d;
+@group(0) @binding(3) var shadow_sampler: sampler_comparison;
+
+// A material's look (see `palette.rs`): a.rgb, b.rgb, c.rgb the palette and the noises'
+// scales in w; d: weight and edges of c, grain base; e: grain amplitude, stones, tracks, mud;
+// f.x: texture coordinates (0 ground, 1 foliage, 2 bark).
+struct MaterialLook {
+    a: vec4<f32>,
+    b: vec4<f32>,
+    c: vec4<f32>,
+    d: vec4<f32>,
+    e: vec4<f32>,
+    f: vec4<f32>,
+};
+
+@group(0) @binding(4) var<uniform> materials: array<MaterialLook, 32>;
 
 struct VsIn {
     @location(0) position: vec3<f32>,
@@ -48,6 +77,12 @@ fn vs_main(v: VsIn) -> VsOut {
     out.depth = (frame.camera_from_world * vec4<f32>(v.position, 1.0)).z;
     out.packed = v.packed;
     return out;
+}
+
+// The shadow pass: depth from the sun, nothing else.
+@vertex
+fn vs_shadow(v: VsIn) -> @builtin(position) vec4<f32> {
+    return frame.light_view_proj * vec4<f32>(v.position, 1.0);
 }
 
 struct FsOut {
@@ -77,78 +112,34 @@ fn value_noise(p: vec2<f32>) -> f32 {
     return mix(mix(a, b, u.x), mix(c, d, u.x), u.y);
 }
 
-fn fbm(p: vec2<f32>) -> f32 {
-    return 0.5 * value_noise(p) + 0.3 * value_noise(p * 2.03 + 17.1) + 0.2 * value_noise(p * 4.11 - 5.3);
+// x^(2^k) by squaring (llvmpipe runs pow() as exp2(log2()) on every lane).
+fn pow16(x: f32) -> f32 {
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let x8 = x4 * x4;
+    return x8 * x8;
+}
+
+fn pow5(x: f32) -> f32 {
+    let x2 = x * x;
+    return x2 * x2 * x;
 }
 
 fn sky_color(dir: vec3<f32>) -> vec3<f32> {
-    let e = clamp(dir.z, -0.2, 1.0);
-    let horizon = vec3<f32>(0.78, 0.84, 0.90);
-    let zenith = vec3<f32>(0.32, 0.52, 0.82);
-    let sun = pow(max(dot(dir, frame.sun_dir.xyz), 0.0), 200.0);
-    return mix(horizon, zenith, pow(max(e, 0.0), 0.6)) + vec3<f32>(1.0, 0.95, 0.8) * sun;
+    let e = sqrt(clamp(dir.z, 0.0, 1.0));
+    // The sun's disc: cos^256.
+    let sun = pow16(pow16(max(dot(dir, frame.sun_dir.xyz), 0.0)));
+    return mix(frame.horizon.rgb, frame.zenith.rgb, e) + 1.2 * frame.sun_rgb.rgb * sun;
 }
 
-// Material albedo with procedural variation. Close hues for dirt, mud and rubble on purpose.
-fn albedo(material: u32, w: vec3<f32>, n: vec3<f32>) -> vec3<f32> {
-    let p = w.xy;
-    // Three scales of value noise (one lattice each: llvmpipe runs this per pixel on the CPU).
-    let lo = value_noise(p * 0.15);
-    let mid = value_noise(p * 1.3 + 7.7);
-    let hi = value_noise(p * 9.0);
-    switch material {
-        case MAT_ROAD: { // road: gravel, dusty in places (towards dirt)
-            let gravel = mix(vec3<f32>(0.42, 0.40, 0.37), vec3<f32>(0.55, 0.52, 0.47), mid);
-            return mix(gravel, vec3<f32>(0.44, 0.35, 0.25), 0.5 * smoothstep(0.35, 0.8, lo)) * (0.85 + 0.3 * hi);
-        }
-        case MAT_GRASS: { // grass: several shades, dry patches
-            let green = mix(vec3<f32>(0.16, 0.34, 0.08), vec3<f32>(0.30, 0.46, 0.14), lo);
-            let dry = vec3<f32>(0.45, 0.44, 0.22);
-            // Dry patches go straw and brown, close to dirt.
-            return mix(green, dry, smoothstep(0.45, 0.8, mid) * 0.85) * (0.75 + 0.5 * hi);
-        }
-        case MAT_DIRT: { // dirt and mud
-            let dirt = vec3<f32>(0.44, 0.33, 0.22);
-            let mud = vec3<f32>(0.28, 0.21, 0.15);
-            let moss = vec3<f32>(0.30, 0.33, 0.16);
-            let soil = mix(dirt, mud, smoothstep(0.4, 0.7, lo));
-            return mix(soil, moss, 0.45 * smoothstep(0.55, 0.9, mid)) * (0.8 + 0.35 * mid) * (0.9 + 0.2 * hi);
-        }
-        case MAT_RUBBLE: { // rubble: grey-brown broken stone
-            let stone = mix(vec3<f32>(0.40, 0.36, 0.31), vec3<f32>(0.52, 0.50, 0.47), value_noise(p * 4.0));
-            // Earth between the stones, like dirt.
-            return mix(stone, vec3<f32>(0.42, 0.32, 0.22), 0.4 * smoothstep(0.3, 0.7, mid)) * (0.7 + 0.5 * hi);
-        }
-        case MAT_VOID: { // void: leaf litter and debris
-            return mix(vec3<f32>(0.30, 0.24, 0.16), vec3<f32>(0.22, 0.20, 0.14), mid) * (0.8 + 0.3 * hi);
-        }
-        case MAT_BARK: { // bark
-            return vec3<f32>(0.30, 0.22, 0.15) * (0.7 + 0.5 * value_noise(vec2<f32>(atan2(n.y, n.x) * 6.0, w.z * 12.0)));
-        }
-        case MAT_LEAVES: { // broadleaf crown
-            let v = value_noise(vec2<f32>(w.x * 3.0 + w.z * 2.0, w.y * 3.0 - w.z * 2.0));
-            return mix(vec3<f32>(0.10, 0.28, 0.07), vec3<f32>(0.22, 0.42, 0.12), v) * (0.7 + 0.4 * hi);
-        }
-        case MAT_NEEDLES: { // needles
-            let v = value_noise(vec2<f32>(w.x * 5.0 + w.z * 3.0, w.y * 5.0));
-            return mix(vec3<f32>(0.06, 0.20, 0.08), vec3<f32>(0.12, 0.30, 0.12), v);
-        }
-        case MAT_BUSH: { // bush leaves
-            let v = value_noise(vec2<f32>(w.x * 6.0 + w.z * 4.0, w.y * 6.0 - w.z));
-            return mix(vec3<f32>(0.14, 0.30, 0.08), vec3<f32>(0.26, 0.40, 0.10), v) * (0.75 + 0.4 * hi);
-        }
-        case MAT_ROCK: { // rock
-            return mix(vec3<f32>(0.45, 0.43, 0.40), vec3<f32>(0.58, 0.56, 0.52), value_noise(w.xy * 3.0 + w.z)) * (0.8 + 0.3 * hi);
-        }
-        case MAT_LOG: { return vec3<f32>(0.36, 0.27, 0.18) * (0.8 + 0.3 * hi); } // log
-        case MAT_POLE: { return vec3<f32>(0.40, 0.32, 0.22); } // pole
-        case MAT_FENCE: { return vec3<f32>(0.55, 0.45, 0.32) * (0.85 + 0.2 * hi); } // fence
-        case MAT_WALL: { return vec3<f32>(0.70, 0.66, 0.58); } // wall
-        case MAT_ROOF: { return vec3<f32>(0.45, 0.18, 0.14); } // roof
-        case MAT_PERSON: { return vec3<f32>(0.20, 0.25, 0.55); } // person: jacket
-        case MAT_VEHICLE: { return vec3<f32>(0.65, 0.10, 0.08); } // vehicle paint
-        default: { return vec3<f32>(0.5, 0.5, 0.5); }
-    }
+// Exposure, white balance and the lens's vignetting at pixel `px`.
+fn camera_response(color: vec3<f32>, px: vec2<f32>) -> vec3<f32> {
+    let c = frame.intrinsics.zw;
+    let size = frame.grid2.yz;
+    let corner = max(c, size - c);
+    let d = (px - c) / corner;
+    let vignette = 1.0 - frame.zenith.w * clamp(0.5 * dot(d, d), 0.0, 1.0);
+    return clamp(color * frame.exposure.rgb * vignette, vec3<f32>(0.0), vec3<f32>(1.0));
 }
 
 fn ground_material(class_id: u32) -> u32 {
@@ -163,11 +154,22 @@ fn ground_material(class_id: u32) -> u32 {
     }
 }
 
+// How much of the sun reaches world point `w` (normal `n`): 2 x 2 filtered shadow map lookup,
+// offset along the normal against acne; 1 outside the map or without shadows.
+fn sun_visibility(w: vec3<f32>, n: vec3<f32>) -> f32 {
+    let q = frame.light_view_proj * vec4<f32>(w + n * 0.05, 1.0);
+    let uv = vec2<f32>(q.x * 0.5 + 0.5, 0.5 - q.y * 0.5);
+    let lit = textureSampleCompareLevel(shadow_map, shadow_sampler, clamp(uv, vec2<f32>(0.0), vec2<f32>(1.0)), q.z);
+    let inside = frame.sun_rgb.w > 0.5 && uv.x > 0.0 && uv.y > 0.0 && uv.x < 1.0 && uv.y < 1.0 && q.z < 1.0 && q.z > 0.0;
+    return select(1.0, lit, inside);
+}
+
 @fragment
 fn fs_main(in: VsOut) -> FsOut {
     var class_id = in.packed & 0xffu;
     var material = (in.packed >> 8u) & 0xffu;
-    if material == MAT_TERRAIN {
+    let ground = material == MAT_TERRAIN;
+    if ground {
         // Terrain: the class of the nearest ground sample.
         let g = vec2<f32>((in.world.x - frame.grid.x) / frame.grid.z, (in.world.y - frame.grid.y) / frame.grid.z);
         let ix = clamp(i32(floor(g.x + 0.5)), 0, i32(frame.grid.w) - 1);
@@ -180,29 +182,78 @@ fn fs_main(in: VsOut) -> FsOut {
     if dot(n, view) > 0.0 {
         n = -n;
     }
-    var color: vec3<f32>;
-    if material == MAT_PUDDLE {
-        // Puddle: the sky reflected, Fresnel-weighted over dark water, with ripples.
-        let ripple = vec3<f32>(value_noise(in.world.xy * 6.0) - 0.5, value_noise(in.world.xy * 6.0 + 9.0) - 0.5, 8.0);
-        let wn = normalize(ripple);
-        let r = reflect(view, wn);
-        let cos_t = clamp(-dot(view, wn), 0.0, 1.0);
-        let fresnel = 0.02 + 0.98 * pow(1.0 - cos_t, 5.0);
-        let water = vec3<f32>(0.10, 0.11, 0.09);
-        color = mix(water, sky_color(r), clamp(fresnel + 0.25, 0.0, 1.0));
-    } else {
-        let a = albedo(material, in.world, n);
-        // Cloud shadows drifting over the land: the same class is bright here, dim there.
-        let cloud = 0.55 + 0.55 * value_noise(in.world.xy * 0.025 + 3.1);
-        let sun = max(dot(n, frame.sun_dir.xyz), 0.0) * cloud;
-        let sky = 0.35 + 0.15 * n.z;
-        color = a * (sky + 0.85 * sun);
+    let w = in.world;
+    let sun_dir = frame.sun_dir.xyz;
+    let overcast = frame.horizon.w;
+    let wetness = frame.ambient.w;
+
+    // The material: one parameterised path for all (see `palette.rs`).
+    let m = materials[min(material, 31u)];
+    var q = w.xy;
+    if m.f.x > 0.5 {
+        q = vec2<f32>(w.x + 0.7 * w.z, w.y - 0.7 * w.z);
+    }
+    if m.f.x > 1.5 {
+        q = vec2<f32>((w.x + w.y) * 0.7, w.z * 4.0);
+    }
+    let n1 = value_noise(q * m.a.w + 7.7);
+    let n2 = value_noise(q * m.b.w + 3.1);
+    let n3 = value_noise(q * m.c.w);
+    // Stones, 3 per metre in rows offset by half a stone: each its own colour of the palette,
+    // domed, with dark cracks.
+    let sp = q * 3.0;
+    let cell = vec2<f32>(sp.x + 0.5 * floor(sp.y), sp.y);
+    let inside = fract(cell) - 0.5;
+    let stone = hash2(vec2<i32>(floor(cell)));
+    let crack = smoothstep(0.02, 0.12, 0.5 - max(abs(inside.x), abs(inside.y)));
+    let stones = m.e.y;
+    var albedo = mix(mix(m.a.rgb, m.b.rgb, mix(n1, stone, stones)), m.c.rgb, m.d.x * smoothstep(m.d.y, m.d.z, n2));
+    albedo = albedo * (m.d.w + m.e.x * n3) * mix(1.0, mix(0.45, 1.0, crack), stones);
+    let sn = normalize(n + vec3<f32>(inside * (1.6 * stones * crack), 0.0));
+    // Tyre tracks: pairs of grooves 1.7 m apart along a slowly turning direction, in places.
+    let angle = 6.2832 * value_noise(w.xy * 0.01 + 2.0);
+    let d = abs(fract(dot(w.xy, vec2<f32>(-sin(angle), cos(angle))) / 1.7) - 0.5) * 1.7;
+    let tracks = m.e.z * smoothstep(0.45, 0.6, n1) * (1.0 - smoothstep(0.1, 0.18, d));
+    // Mud: darker, wet.
+    let mud = m.e.w * smoothstep(0.62, 0.74, n2);
+    albedo = albedo * (1.0 - 0.3 * tracks) * (1.0 - 0.45 * mud);
+    // Wet ground after rain: darker, and specular.
+    let wet_ground = select(0.0, wetness, ground);
+    albedo = albedo * (1.0 - 0.4 * wet_ground);
+    let wet = max(mud, wet_ground);
+
+    // Light: sky, and the sun where the shadow map lets it through; cloud shadows drift over
+    // the land under a broken sky.
+    let visible = sun_visibility(w, n);
+    let cloud = mix(1.0, 0.55 + 0.55 * value_noise(w.xy * 0.025 + 3.1), min(1.0, 4.0 * overcast * (1.0 - overcast) + 0.3 * (1.0 - overcast)));
+    let sun = frame.sun_rgb.rgb * (visible * cloud);
+    let lambert = max(dot(sn, sun_dir), 0.0);
+    let sky = frame.ambient.rgb * (0.75 + 0.25 * sn.z);
+    var color = albedo * (sky + lambert * sun);
+    // Reflections: of wet ground (its own normal) and of water (ripples: the second and third
+    // noises), Fresnel-weighted.
+    let puddle = material == MAT_PUDDLE;
+    let rn = select(sn, normalize(vec3<f32>(n2 - 0.5, n3 - 0.5, 8.0)), puddle);
+    let cos_v = clamp(-dot(view, rn), 0.0, 1.0);
+    let fresnel = 0.02 + 0.98 * pow5(1.0 - cos_v);
+    let reflected = sky_color(reflect(view, rn));
+    // A highlight of the sun: cos^64 of the half vector.
+    let s16 = pow16(max(dot(sn, normalize(sun_dir - view)), 0.0));
+    let s32 = s16 * s16;
+    let spec = 2.0 * s32 * s32;
+    color = color + wet * (spec * sun + 0.6 * fresnel * reflected);
+    if puddle {
+        // Water over a dark bottom; muddy puddles (the first noise) are the soil's brown and
+        // reflect less.
+        let muddy = 0.7 * smoothstep(0.45, 0.75, n1);
+        let water = mix(vec3<f32>(0.10, 0.11, 0.09), vec3<f32>(0.29, 0.23, 0.16) * (frame.ambient.rgb + 0.5 * sun), muddy);
+        color = mix(water, reflected, clamp(fresnel + 0.25, 0.0, 1.0) * mix(1.0, 0.5, muddy));
     }
     // Aerial perspective: distant things fade towards the horizon colour.
     let fog = 1.0 - exp(-in.depth / 350.0);
-    color = mix(color, vec3<f32>(0.78, 0.84, 0.90), fog);
+    color = mix(color, frame.horizon.rgb, fog);
     var out: FsOut;
-    out.rgb = vec4<f32>(clamp(color, vec3<f32>(0.0), vec3<f32>(1.0)), 1.0);
+    out.rgb = vec4<f32>(camera_response(color, in.clip.xy), 1.0);
     out.class_id = class_id;
     out.depth = bitcast<u32>(in.depth);
     return out;
@@ -232,7 +283,7 @@ fn fs_sky(in: SkyOut) -> FsOut {
     let ray_cam = vec3<f32>((u - frame.intrinsics.z) / frame.intrinsics.x, (v - frame.intrinsics.w) / frame.intrinsics.y, 1.0);
     let dir = normalize((frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz);
     var out: FsOut;
-    out.rgb = vec4<f32>(sky_color(dir), 1.0);
+    out.rgb = vec4<f32>(camera_response(sky_color(dir), vec2<f32>(u, v)), 1.0);
     out.class_id = CLASS_VOID; // the sky
     out.depth = 0u;
     return out;

@@ -1,9 +1,11 @@
-//! The GPU side of the camera: the device, the frame's bindings (uniform and ground class
-//! texture), the two pipelines (scene and sky), and the render targets with their readback.
+//! The GPU side of the camera: the device, the frame's bindings (uniform, ground class
+//! texture, the sun's shadow map), the three pipelines (shadow, scene and sky), and the render
+//! targets with their readback.
 
 use wgpu::util::DeviceExt;
 
 use crate::sensor::camera::mesh::{Vertex, shader_constants};
+use crate::sensor::camera::palette;
 use crate::sensor::camera::render::CameraError;
 use crate::world::generate::World;
 
@@ -19,7 +21,22 @@ pub(crate) struct FrameUniform {
     pub intrinsics: [f32; 4],
     pub grid: [f32; 4],
     pub grid2: [f32; 4],
+    /// Clip space of the sun's shadow map (orthographic along the sun's rays).
+    pub light_view_proj: [[f32; 4]; 4],
+    /// Direct sun (rgb, before exposure), w: 1 with shadows.
+    pub sun_rgb: [f32; 4],
+    /// Sky light on an upward surface (rgb), w: wetness.
+    pub ambient: [f32; 4],
+    /// Horizon colour (rgb), w: cloud cover.
+    pub horizon: [f32; 4],
+    /// Zenith colour (rgb), w: vignetting.
+    pub zenith: [f32; 4],
+    /// Exposure and white balance gain per channel (rgb), w unused.
+    pub exposure: [f32; 4],
 }
+
+/// Side of the square shadow map, texels.
+pub(crate) const SHADOW_MAP_PX: u32 = 1024;
 
 /// One colour target and the buffer it is copied into for reading.
 pub(crate) struct Target {
@@ -63,12 +80,20 @@ pub(crate) fn open_device(world: &World) -> Result<(wgpu::Device, wgpu::Queue, S
     Ok((device, queue, adapter_name))
 }
 
-/// The frame uniform, the ground class texture and their bind group (and its layout).
-pub(crate) fn frame_bindings(
-    device: &wgpu::Device,
-    queue: &wgpu::Queue,
-    world: &World,
-) -> (wgpu::Buffer, wgpu::BindGroup, wgpu::BindGroupLayout) {
+/// The frame's bindings: the uniform buffer, the scene's bind group and layout (uniform, ground
+/// classes, shadow map and its comparison sampler), the shadow pass's bind group and layout
+/// (the uniform alone: the shadow map is its attachment), and the shadow map's view.
+pub(crate) struct FrameBindings {
+    pub uniform: wgpu::Buffer,
+    pub scene: wgpu::BindGroup,
+    pub scene_layout: wgpu::BindGroupLayout,
+    pub shadow: wgpu::BindGroup,
+    pub shadow_layout: wgpu::BindGroupLayout,
+    pub shadow_map: wgpu::TextureView,
+}
+
+/// The frame uniform, the ground class texture, the shadow map and their bind groups.
+pub(crate) fn frame_bindings(device: &wgpu::Device, queue: &wgpu::Queue, world: &World) -> FrameBindings {
     let g = &world.grid;
     let uniform = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("frame"),
@@ -119,9 +144,66 @@ pub(crate) fn frame_bindings(
                 },
                 count: None,
             },
+            wgpu::BindGroupLayoutEntry {
+                binding: 2,
+                visibility: wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Texture {
+                    sample_type: wgpu::TextureSampleType::Depth,
+                    view_dimension: wgpu::TextureViewDimension::D2,
+                    multisampled: false,
+                },
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 3,
+                visibility: wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Comparison),
+                count: None,
+            },
+            wgpu::BindGroupLayoutEntry {
+                binding: 4,
+                visibility: wgpu::ShaderStages::FRAGMENT,
+                ty: wgpu::BindingType::Buffer {
+                    ty: wgpu::BufferBindingType::Uniform,
+                    has_dynamic_offset: false,
+                    min_binding_size: None,
+                },
+                count: None,
+            },
         ],
     });
-    let bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
+    let materials = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("materials"),
+        contents: bytemuck::cast_slice(&palette::table()),
+        usage: wgpu::BufferUsages::UNIFORM,
+    });
+    let shadow_map = device
+        .create_texture(&wgpu::TextureDescriptor {
+            label: Some("shadow map"),
+            size: wgpu::Extent3d {
+                width: SHADOW_MAP_PX,
+                height: SHADOW_MAP_PX,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format: wgpu::TextureFormat::Depth32Float,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        })
+        .create_view(&Default::default());
+    // Bilinear comparison: each lookup is 2 x 2 percentage-closer filtering.
+    let compare = device.create_sampler(&wgpu::SamplerDescriptor {
+        label: Some("shadow map"),
+        address_mode_u: wgpu::AddressMode::ClampToEdge,
+        address_mode_v: wgpu::AddressMode::ClampToEdge,
+        mag_filter: wgpu::FilterMode::Linear,
+        min_filter: wgpu::FilterMode::Linear,
+        compare: Some(wgpu::CompareFunction::LessEqual),
+        ..Default::default()
+    });
+    let scene = device.create_bind_group(&wgpu::BindGroupDescriptor {
         label: Some("frame"),
         layout: &layout,
         entries: &[
@@ -133,16 +215,58 @@ pub(crate) fn frame_bindings(
                 binding: 1,
                 resource: wgpu::BindingResource::TextureView(&class_texture.create_view(&Default::default())),
             },
+            wgpu::BindGroupEntry {
+                binding: 2,
+                resource: wgpu::BindingResource::TextureView(&shadow_map),
+            },
+            wgpu::BindGroupEntry {
+                binding: 3,
+                resource: wgpu::BindingResource::Sampler(&compare),
+            },
+            wgpu::BindGroupEntry {
+                binding: 4,
+                resource: materials.as_entire_binding(),
+            },
         ],
     });
-    (uniform, bind_group, layout)
+    let shadow_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("shadow layout"),
+        entries: &[wgpu::BindGroupLayoutEntry {
+            binding: 0,
+            visibility: wgpu::ShaderStages::VERTEX,
+            ty: wgpu::BindingType::Buffer {
+                ty: wgpu::BufferBindingType::Uniform,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        }],
+    });
+    let shadow = device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("shadow"),
+        layout: &shadow_layout,
+        entries: &[wgpu::BindGroupEntry {
+            binding: 0,
+            resource: uniform.as_entire_binding(),
+        }],
+    });
+    FrameBindings {
+        uniform,
+        scene,
+        scene_layout: layout,
+        shadow,
+        shadow_layout,
+        shadow_map,
+    }
 }
 
-/// The scene pipeline (RGB, class and depth targets, depth test) and the sky pipeline.
+/// The scene pipeline (RGB, class and depth targets, depth test), the sky pipeline and the
+/// shadow pipeline (depth only, from the sun).
 pub(crate) fn pipelines(
     device: &wgpu::Device,
-    layout: &wgpu::BindGroupLayout,
-) -> (wgpu::RenderPipeline, wgpu::RenderPipeline) {
+    bindings: &FrameBindings,
+) -> (wgpu::RenderPipeline, wgpu::RenderPipeline, wgpu::RenderPipeline) {
+    let layout = &bindings.scene_layout;
     let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some("camera.wgsl"),
         source: wgpu::ShaderSource::Wgsl(format!("{}{}", shader_constants(), include_str!("camera.wgsl")).into()),
@@ -219,7 +343,46 @@ pub(crate) fn pipelines(
         wgpu::CompareFunction::Less,
     );
     let sky_pipeline = make("vs_sky", "fs_sky", &[], false, wgpu::CompareFunction::LessEqual);
-    (pipeline, sky_pipeline)
+    let shadow_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("shadow"),
+        bind_group_layouts: &[Some(&bindings.shadow_layout)],
+        immediate_size: 0,
+    });
+    let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("vs_shadow"),
+        layout: Some(&shadow_layout),
+        vertex: wgpu::VertexState {
+            module: &shader,
+            entry_point: Some("vs_shadow"),
+            compilation_options: Default::default(),
+            buffers: &[Some(wgpu::VertexBufferLayout {
+                array_stride: std::mem::size_of::<Vertex>() as u64,
+                step_mode: wgpu::VertexStepMode::Vertex,
+                attributes: &attributes,
+            })],
+        },
+        primitive: wgpu::PrimitiveState {
+            cull_mode: None,
+            ..Default::default()
+        },
+        depth_stencil: Some(wgpu::DepthStencilState {
+            format: wgpu::TextureFormat::Depth32Float,
+            depth_write_enabled: Some(true),
+            depth_compare: Some(wgpu::CompareFunction::Less),
+            stencil: Default::default(),
+            // Against shadow acne on the objects' own lit faces.
+            bias: wgpu::DepthBiasState {
+                constant: 4,
+                slope_scale: 2.0,
+                clamp: 0.0,
+            },
+        }),
+        multisample: Default::default(),
+        fragment: None,
+        multiview_mask: None,
+        cache: None,
+    });
+    (pipeline, sky_pipeline, shadow_pipeline)
 }
 
 impl Target {

@@ -23,8 +23,8 @@ pub struct Vertex {
 /// class texture instead.
 pub const TERRAIN_MATERIAL: u32 = material::TERRAIN;
 
-/// Material ids (the shader's `albedo` switch): the ground's, which the shader picks from the
-/// ground class, and those of object parts.
+/// Material ids (indices of the shader's material table, see `palette`): the ground's, which
+/// the shader picks from the ground class, and those of object parts.
 pub mod material {
     pub const ROAD: u32 = 1;
     pub const GRASS: u32 = 2;

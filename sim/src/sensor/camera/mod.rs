@@ -1,10 +1,14 @@
-//! The camera: pinhole model and calibration (Eq. 1), the world as triangles, and the wgpu
-//! renderer writing RGB, exact labels and depth in one pass.
+//! The camera: pinhole model and calibration (Eq. 1), the world as triangles, the light and
+//! the sensor (sun, sky, shadows, weather, exposure, noise), and the wgpu renderer writing RGB,
+//! exact labels and depth in one pass after the sun's shadow pass.
 
 mod gpu;
+pub mod light;
 pub mod mesh;
 pub mod model;
+pub mod palette;
 pub mod render;
 
+pub use light::{Exposure, Look, SensorNoise};
 pub use model::CameraModel;
 pub use render::{CameraError, CameraFrame, CameraRenderer};

@@ -1,12 +1,16 @@
-//! The camera renderer: wgpu, offscreen, no window. One pass writes RGB, the exact label image
-//! and metric depth. On a machine without a GPU it runs on Mesa's software drivers (Vulkan
+//! The camera renderer: wgpu, offscreen, no window. A depth-only pass from the sun fills the
+//! shadow map, then one pass writes RGB, the exact label image and metric depth; the sensor's
+//! blur and noise are applied to the RGB on the CPU (`light::develop`). On a machine without a GPU it runs on Mesa's software drivers (Vulkan
 //! llvmpipe from Debian's `mesa-vulkan-drivers`, or GL through EGL).
 
 use parry3d::math::{Pose, Vector};
 use wgpu::util::DeviceExt;
 
 use crate::pose::rows_4x4;
-use crate::sensor::camera::gpu::{FrameUniform, Target, depth_buffer, frame_bindings, open_device, pipelines};
+use crate::sensor::camera::gpu::{
+    FrameUniform, SHADOW_MAP_PX, Target, depth_buffer, frame_bindings, open_device, pipelines,
+};
+use crate::sensor::camera::light::{Exposure, Look, SkyLight, develop_with};
 use crate::sensor::camera::mesh::{
     COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles,
     terrain_vertices,
@@ -19,6 +23,12 @@ const NEAR_M: f32 = 0.1;
 const FAR_M: f32 = 1000.0;
 /// Geometry farther than this is not drawn (fog has hidden it), metres.
 const DRAW_DISTANCE_M: f32 = 400.0;
+/// The shadow map covers a square of this half side across the sun's rays, centred
+/// `SHADOW_AHEAD_M` ahead of the camera; beyond it nothing is shadowed. Metres.
+const SHADOW_HALF_M: f32 = 60.0;
+const SHADOW_AHEAD_M: f32 = 50.0;
+/// Depth range of the shadow map along the sun's rays, either side of its centre, metres.
+const SHADOW_DEPTH_M: f32 = 200.0;
 
 /// Why the camera could not render.
 #[derive(Debug, thiserror::Error)]
@@ -55,10 +65,14 @@ pub struct CameraRenderer {
     queue: wgpu::Queue,
     adapter_name: String,
     model: CameraModel,
-    sun_dir: Vector,
+    look: Look,
+    sky: SkyLight,
     pipeline: wgpu::RenderPipeline,
     sky_pipeline: wgpu::RenderPipeline,
+    shadow_pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
+    shadow_bind_group: wgpu::BindGroup,
+    shadow_map: wgpu::TextureView,
     uniform: wgpu::Buffer,
     static_buffer: Option<wgpu::Buffer>,
     tiles: Vec<Tile>,
@@ -72,6 +86,7 @@ pub struct CameraRenderer {
     depth: wgpu::TextureView,
     scratch: Vec<Vertex>,
     scratch_indices: Vec<u32>,
+    develop_scratch: Vec<f32>,
     stats: RenderStats,
 }
 
@@ -82,6 +97,8 @@ pub struct RenderStats {
     pub dynamic_triangles: usize,
     /// Triangles of static objects in the tiles drawn.
     pub static_triangles: usize,
+    /// Triangles drawn into the sun's shadow map.
+    pub shadow_triangles: usize,
     /// Time spent building the frame's meshes on the CPU, milliseconds.
     pub mesh_ms: f64,
 }
@@ -107,17 +124,12 @@ fn transpose(a: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
 }
 
 impl CameraRenderer {
-    /// Opens a graphics device and uploads the world's static geometry.
-    /// `sun_elevation_deg` and `sun_azimuth_deg` place the sun.
-    pub fn new(
-        world: &World,
-        model: &CameraModel,
-        sun_elevation_deg: f32,
-        sun_azimuth_deg: f32,
-    ) -> Result<CameraRenderer, CameraError> {
+    /// Opens a graphics device and uploads the world's static geometry; `look` is the light,
+    /// the weather and the lens and sensor.
+    pub fn new(world: &World, model: &CameraModel, look: &Look) -> Result<CameraRenderer, CameraError> {
         let (device, queue, adapter_name) = open_device(world)?;
-        let (uniform, bind_group, layout) = frame_bindings(&device, &queue, world);
-        let (pipeline, sky_pipeline) = pipelines(&device, &layout);
+        let bindings = frame_bindings(&device, &queue, world);
+        let (pipeline, sky_pipeline, shadow_pipeline) = pipelines(&device, &bindings);
 
         let (static_vertices, tiles) = static_tiles(world);
         let static_buffer = (!static_vertices.is_empty()).then(|| {
@@ -136,17 +148,20 @@ impl CameraRenderer {
         let label = Target::new(&device, w, h, wgpu::TextureFormat::R8Uint, 1, "label");
         let depth_out = Target::new(&device, w, h, wgpu::TextureFormat::R32Uint, 4, "depth");
         let depth = depth_buffer(&device, w, h);
-        let (el, az) = (sun_elevation_deg.to_radians(), sun_azimuth_deg.to_radians());
         Ok(CameraRenderer {
             device,
             queue,
             adapter_name,
             model: model.clone(),
-            sun_dir: Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()),
+            look: look.clone(),
+            sky: look.sky_light(),
             pipeline,
             sky_pipeline,
-            bind_group,
-            uniform,
+            shadow_pipeline,
+            bind_group: bindings.scene,
+            shadow_bind_group: bindings.shadow,
+            shadow_map: bindings.shadow_map,
+            uniform: bindings.uniform,
             static_buffer,
             tiles,
             dynamic_buffer,
@@ -159,6 +174,7 @@ impl CameraRenderer {
             depth,
             scratch: Vec::new(),
             scratch_indices: Vec::new(),
+            develop_scratch: Vec::new(),
             stats: RenderStats::default(),
         })
     }
@@ -191,23 +207,80 @@ impl CameraRenderer {
         self.stats
     }
 
-    /// Renders the view of a LiDAR at `world_from_lidar` at time `t_s` (actors move).
-    pub fn render(&mut self, world: &World, world_from_lidar: &Pose, t_s: f64) -> Result<CameraFrame, CameraError> {
+    /// Whether this renderer's frames have sun shadows (asked for, and a sun to cast them).
+    fn shadows(&self) -> bool {
+        self.look.shadows && self.sky.sun_rgb.iter().any(|&v| v > 0.0) && self.sky.sun_dir.z > 0.0
+    }
+
+    /// Renders the view of a LiDAR at `world_from_lidar` at time `t_s` (actors move), exposed
+    /// with `exposure`; the sensor's noise is drawn from `noise_seed`.
+    pub fn render(
+        &mut self,
+        world: &World,
+        world_from_lidar: &Pose,
+        t_s: f64,
+        exposure: &Exposure,
+        noise_seed: u64,
+    ) -> Result<CameraFrame, CameraError> {
         let world_from_camera = *world_from_lidar * self.model.lidar_from_optical;
-        let view_proj = self.write_uniform(world, &world_from_camera);
+        let (view_proj, light_view_proj) = self.write_uniform(world, &world_from_camera, exposure);
         let planes = frustum_planes(&view_proj);
         let cam = world_from_camera.translation;
-        let dynamic_count = self.upload_meshes(world, cam, &planes, t_s);
+        let (dynamic_count, actors_from) = self.upload_meshes(world, cam, &planes, t_s);
         let mut encoder = self
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
+        if self.shadows() {
+            self.draw_shadows(&mut encoder, &light_view_proj, actors_from..dynamic_count);
+        }
         self.draw(&mut encoder, cam, &planes, dynamic_count);
-        self.read_back(encoder)
+        let mut frame = self.read_back(encoder)?;
+        develop_with(
+            &mut frame.rgb,
+            frame.width as usize,
+            frame.height as usize,
+            &self.look.sensor,
+            noise_seed,
+            &mut self.develop_scratch,
+        );
+        Ok(frame)
+    }
+
+    /// The sun's orthographic view (rows: world to clip), centred `SHADOW_AHEAD_M` ahead of
+    /// the camera on the ground plane through it, snapped to whole texels so that static
+    /// shadows do not shimmer as the camera moves.
+    fn light_rows(&self, world_from_camera: &Pose) -> [[f32; 4]; 4] {
+        let s = self.sky.sun_dir;
+        let f = -s;
+        let r = if f.x.abs() < 1e-4 && f.y.abs() < 1e-4 {
+            Vector::X
+        } else {
+            f.cross(Vector::Z).normalize()
+        };
+        let u = r.cross(f);
+        let optical_z = world_from_camera.rotation * Vector::Z;
+        let ahead = Vector::new(optical_z.x, optical_z.y, 0.0).normalize_or_zero();
+        let c = world_from_camera.translation + ahead * SHADOW_AHEAD_M;
+        let texel = 2.0 * SHADOW_HALF_M / SHADOW_MAP_PX as f32;
+        let snap = |v: f32| (v / texel).round() * texel;
+        let (cr, cu, cf) = (snap(r.dot(c)), snap(u.dot(c)), f.dot(c));
+        let (k, d) = (1.0 / SHADOW_HALF_M, 0.5 / SHADOW_DEPTH_M);
+        [
+            [r.x * k, r.y * k, r.z * k, -cr * k],
+            [u.x * k, u.y * k, u.z * k, -cu * k],
+            [f.x * d, f.y * d, f.z * d, 0.5 - cf * d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
     }
 
     /// Writes the frame uniform; returns the view-projection matrix (column-major, as the
-    /// shader reads it).
-    fn write_uniform(&self, world: &World, world_from_camera: &Pose) -> [[f32; 4]; 4] {
+    /// shader reads it) and the shadow map's (rows).
+    fn write_uniform(
+        &self,
+        world: &World,
+        world_from_camera: &Pose,
+        exposure: &Exposure,
+    ) -> ([[f32; 4]; 4], [[f32; 4]; 4]) {
         let m = &self.model;
         let (w, h) = (m.width_px, m.height_px);
         let camera_from_world = rows_4x4(&world_from_camera.inverse());
@@ -225,23 +298,52 @@ impl CameraRenderer {
         rot[2][3] = 0.0;
         let g = &world.grid;
         let cam = world_from_camera.translation;
+        let light = self.light_rows(world_from_camera);
+        let sky = &self.sky;
+        let gain = exposure.gain_rgb.map(|v| v * sky.auto_gain);
         let uniform = FrameUniform {
             view_proj,
             camera_from_world: transpose(&camera_from_world),
             world_from_camera_rot: transpose(&rot),
             camera_pos: [cam.x, cam.y, cam.z, 1.0],
-            sun_dir: [self.sun_dir.x, self.sun_dir.y, self.sun_dir.z, 0.0],
+            sun_dir: [sky.sun_dir.x, sky.sun_dir.y, sky.sun_dir.z, 0.0],
             intrinsics: [m.fx_px, m.fy_px, m.cx_px, m.cy_px],
             grid: [g.origin_m[0], g.origin_m[1], g.cell_size_m, g.nx as f32],
             grid2: [g.ny as f32, w as f32, h as f32, 0.0],
+            light_view_proj: transpose(&light),
+            sun_rgb: [
+                sky.sun_rgb[0],
+                sky.sun_rgb[1],
+                sky.sun_rgb[2],
+                if self.shadows() { 1.0 } else { 0.0 },
+            ],
+            ambient: [
+                sky.ambient_rgb[0],
+                sky.ambient_rgb[1],
+                sky.ambient_rgb[2],
+                self.look.wetness,
+            ],
+            horizon: [
+                sky.horizon_rgb[0],
+                sky.horizon_rgb[1],
+                sky.horizon_rgb[2],
+                self.look.overcast,
+            ],
+            zenith: [
+                sky.zenith_rgb[0],
+                sky.zenith_rgb[1],
+                sky.zenith_rgb[2],
+                self.look.vignetting,
+            ],
+            exposure: [gain[0], gain[1], gain[2], 0.0],
         };
         self.queue.write_buffer(&self.uniform, 0, bytemuck::bytes_of(&uniform));
-        view_proj
+        (view_proj, light)
     }
 
     /// Builds and uploads the terrain around the camera and the actors at time `t_s`; returns
-    /// the index count to draw.
-    fn upload_meshes(&mut self, world: &World, cam: Vector, planes: &[[f32; 4]; 5], t_s: f64) -> u32 {
+    /// the index count to draw and the first index of the actors.
+    fn upload_meshes(&mut self, world: &World, cam: Vector, planes: &[[f32; 4]; 5], t_s: f64) -> (u32, u32) {
         let mesh_start = std::time::Instant::now();
         let mut scratch = std::mem::take(&mut self.scratch);
         let mut indices = std::mem::take(&mut self.scratch_indices);
@@ -256,6 +358,7 @@ impl CameraRenderer {
             &mut scratch,
             &mut indices,
         );
+        let actors_from = indices.len() as u32;
         for (k, actor) in world.actors.iter().enumerate() {
             let first = scratch.len() as u32;
             object_triangles(&actor.object, &world.actor_pose(k, t_s), FINE_DETAIL, &mut scratch);
@@ -277,11 +380,74 @@ impl CameraRenderer {
         self.stats = RenderStats {
             dynamic_triangles: indices.len() / 3,
             static_triangles: 0,
+            shadow_triangles: 0,
             mesh_ms: mesh_start.elapsed().as_secs_f64() * 1e3,
         };
         self.scratch = scratch;
         self.scratch_indices = indices;
-        dynamic_count
+        (dynamic_count, actors_from)
+    }
+
+    /// The shadow pass: the static object tiles inside the shadow map's square and the actors
+    /// (`actors`, a range of the dynamic indices), depth only, from the sun. The terrain casts
+    /// no shadow (hills shadow each other only with the sun a few degrees high).
+    fn draw_shadows(
+        &mut self,
+        encoder: &mut wgpu::CommandEncoder,
+        light: &[[f32; 4]; 4],
+        actors: std::ops::Range<u32>,
+    ) {
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("shadow map"),
+            color_attachments: &[],
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.shadow_map,
+                depth_ops: Some(wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(1.0),
+                    store: wgpu::StoreOp::Store,
+                }),
+                stencil_ops: None,
+            }),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_bind_group(0, &self.shadow_bind_group, &[]);
+        pass.set_pipeline(&self.shadow_pipeline);
+        if let Some(buffer) = &self.static_buffer {
+            pass.set_vertex_buffer(0, buffer.slice(..));
+            for tile in &self.tiles {
+                // The tile's box in the sun's view: drawn when it overlaps the map's square.
+                let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+                for corner in 0..8 {
+                    let p = [
+                        if corner & 1 == 0 { tile.min[0] } else { tile.max[0] },
+                        if corner & 2 == 0 { tile.min[1] } else { tile.max[1] },
+                        if corner & 4 == 0 { tile.min[2] } else { tile.max[2] },
+                    ];
+                    for a in 0..2 {
+                        let v = light[a][0] * p[0] + light[a][1] * p[1] + light[a][2] * p[2] + light[a][3];
+                        lo[a] = lo[a].min(v);
+                        hi[a] = hi[a].max(v);
+                    }
+                }
+                if lo.iter().any(|&v| v > 1.0) || hi.iter().any(|&v| v < -1.0) {
+                    continue;
+                }
+                // The coarse tessellation: a shadow's outline needs less than the object's
+                // surface (the normal offset of the lookup and the depth bias cover the
+                // difference), and llvmpipe's cost of the pass is in its triangles.
+                let (first, count) = tile.coarse;
+                pass.draw(first..first + count, 0..1);
+                self.stats.shadow_triangles += count as usize / 3;
+            }
+        }
+        if !actors.is_empty() {
+            pass.set_vertex_buffer(0, self.dynamic_buffer.slice(..));
+            pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
+            self.stats.shadow_triangles += actors.len() / 3;
+            pass.draw_indexed(actors, 0, 0..1);
+        }
     }
 
     /// The render pass: front to back, so that the depth test rejects hidden fragments before

@@ -29,6 +29,10 @@ pub struct LidarModel {
     pub dropout_intensity_limit: f32,
     /// Dropout probability of every return.
     pub dropout_general: f32,
+    /// Wet ground in [0, 1]: wet soil, road, grass and rubble return less light (their
+    /// reflectance scaled by `1 - 0.6 * wetness`: water on the surface reflects the beam away),
+    /// so the intensity-dependent dropout takes more of them.
+    pub wetness: f32,
     /// Mount of the LiDAR on the vehicle.
     pub base_from_lidar: Pose,
 }
@@ -59,6 +63,7 @@ impl LidarModel {
             dropout_zero_intensity: spec.dropout_zero_intensity,
             dropout_intensity_limit: spec.dropout_intensity_limit,
             dropout_general: spec.dropout_general,
+            wetness: 0.0,
             base_from_lidar: Pose::from_translation(Vector::new(x, y, z)),
         }
     }
@@ -83,6 +88,21 @@ impl LidarModel {
     pub fn ray_dir(&self, ring: usize, column: usize) -> Vector {
         let (el, az) = (self.elevations_rad[ring], self.azimuth_rad(column));
         Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
+    }
+
+    /// The same LiDAR over ground of wetness `wetness` in [0, 1].
+    pub fn with_wetness(mut self, wetness: f32) -> LidarModel {
+        self.wetness = wetness.clamp(0.0, 1.0);
+        self
+    }
+
+    /// The reflectance of `class` under this model's weather.
+    pub fn reflectance(&self, class: Class) -> f32 {
+        let wet = matches!(
+            class,
+            Class::Road | Class::Grass | Class::Dirt | Class::Rubble | Class::Void
+        );
+        reflectance(class) * if wet { 1.0 - 0.6 * self.wetness } else { 1.0 }
     }
 
     /// Turns the noise and dropout off (for tests and exact geometry).
@@ -180,5 +200,22 @@ impl Scan {
     /// The point of one ray.
     pub fn point(&self, ring: usize, column: usize) -> &LidarPoint {
         &self.points[column * self.beams + ring]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wet_ground_returns_less_light_and_objects_do_not_change() {
+        let dry = LidarModel::from_spec(&LidarSpec::default(), 10.0);
+        let wet = dry.clone().with_wetness(0.5);
+        assert_eq!(dry.reflectance(Class::Grass), 0.50);
+        assert!((wet.reflectance(Class::Grass) - 0.35).abs() < 1e-6);
+        assert!((wet.reflectance(Class::Road) - 0.22 * 0.7).abs() < 1e-6);
+        assert_eq!(wet.reflectance(Class::Tree), dry.reflectance(Class::Tree));
+        assert_eq!(wet.reflectance(Class::Puddle), dry.reflectance(Class::Puddle));
+        assert_eq!(dry.clone().with_wetness(3.0).wetness, 1.0);
     }
 }

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use crate::class::Class;
 use crate::raycast::object_grid::{CandidateRay, ColumnScratch};
 use crate::rng::mix;
-use crate::sensor::lidar::model::{LidarModel, LidarPoint, Scan, reflectance};
+use crate::sensor::lidar::model::{LidarModel, LidarPoint, Scan};
 use crate::world::generate::{World, WorldHit};
 
 /// Two-way atmospheric attenuation of intensity, per metre.
@@ -280,8 +280,9 @@ fn to_point(
     // Natural surfaces are rough: the return falls with incidence, but far less than a
     // Lambertian cosine would have it.
     let cos_inc = hit.normal.dot(-ray.dir).abs().clamp(0.0, 1.0);
-    let intensity = (reflectance(hit.class) * (0.35 + 0.65 * cos_inc) * (-ATTENUATION_PER_M * hit.distance_m).exp())
-        .clamp(0.0, 1.0);
+    let intensity =
+        (model.reflectance(hit.class) * (0.35 + 0.65 * cos_inc) * (-ATTENUATION_PER_M * hit.distance_m).exp())
+            .clamp(0.0, 1.0);
     let (h1, h2, h3) = (mix(h, 1), mix(h, 2), mix(h, 3));
     let p_drop = model.dropout_general
         + (1.0 - model.dropout_general)
