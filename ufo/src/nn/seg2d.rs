@@ -6,9 +6,10 @@
 //!
 //! Training mirrors images left-right at random and weights the cross-entropy per class
 //! (rare classes count more); logits are upsampled bilinearly before the argmax. Measured on
-//! the default scenario (600 training images, 300 steps, about 70 s on 2 cores): held-out mIoU
-//! 58.6% and accuracy 92.0%, against 56.9% and 91.4% for a per-pixel colour classifier fitted
-//! on the same images. At the CI scale (80 images) it wins in accuracy, not yet in mIoU.
+//! the default scenario (400 training images, 300 steps, about 41 s on 2 cores; images with
+//! sun shadows, per-sequence exposure, sensor noise and materials whose colours overlap):
+//! held-out mIoU 47.2% and accuracy 88.6%, against 31.9% and 78.6% for a per-pixel colour
+//! classifier fitted on the same images (56.7% against 51.7% with the images before those).
 //!
 //! # Shapes
 //! input `[B, 3, H, W]` (RGB in [0, 1]) -> logits `[B, K, H, W]`, features `[B, 32, H/2, W/2]`.

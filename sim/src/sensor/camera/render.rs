@@ -231,7 +231,7 @@ impl CameraRenderer {
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("camera") });
         if self.shadows() {
-            self.draw_shadows(&mut encoder, &light_view_proj, actors_from..dynamic_count);
+            self.draw_shadows(&mut encoder, &light_view_proj, &planes, actors_from..dynamic_count);
         }
         self.draw(&mut encoder, cam, &planes, dynamic_count);
         let mut frame = self.read_back(encoder)?;
@@ -388,15 +388,20 @@ impl CameraRenderer {
         (dynamic_count, actors_from)
     }
 
-    /// The shadow pass: the static object tiles inside the shadow map's square and the actors
-    /// (`actors`, a range of the dynamic indices), depth only, from the sun. The terrain casts
-    /// no shadow (hills shadow each other only with the sun a few degrees high).
+    /// The shadow pass: the static object tiles inside the shadow map's square whose shadows
+    /// can fall into the camera's view (`planes`), and the actors (`actors`, a range of the
+    /// dynamic indices), depth only, from the sun. The terrain casts no shadow (hills shadow
+    /// each other only with the sun a few degrees high).
     fn draw_shadows(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
         light: &[[f32; 4]; 4],
+        planes: &[[f32; 4]; 5],
         actors: std::ops::Range<u32>,
     ) {
+        let s = self.sky.sun_dir;
+        // Where a point's shadow falls, per metre of its height above the ground.
+        let run = [-s.x / s.z.max(0.05), -s.y / s.z.max(0.05)];
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("shadow map"),
             color_attachments: &[],
@@ -432,6 +437,18 @@ impl CameraRenderer {
                     }
                 }
                 if lo.iter().any(|&v| v > 1.0) || hi.iter().any(|&v| v < -1.0) {
+                    continue;
+                }
+                // The tile and its shadow on ground down to 10 m below it: drawn only when that
+                // box meets the camera's frustum.
+                let reach = tile.max[2] - tile.min[2] + 10.0;
+                let (mut min, mut max) = (tile.min, tile.max);
+                for a in 0..2 {
+                    min[a] = min[a].min(tile.min[a] + run[a] * reach);
+                    max[a] = max[a].max(tile.max[a] + run[a] * reach);
+                }
+                min[2] -= 10.0;
+                if !box_visible(planes, min, max) {
                     continue;
                 }
                 // The coarse tessellation: a shadow's outline needs less than the object's
