@@ -1,9 +1,9 @@
 //! The image segmentation network learns (its loss falls) and beats a per-pixel colour
 //! classifier (the most frequent class per 16^3 colour bin, fitted on the same images) in
 //! pixel accuracy on held-out frames of another trajectory. At this scale (80 training images
-//! of 160 x 100) its mIoU is still below the classifier's (0.652 against 0.707: puddles, small
-//! at a stride of 8, and a few false "dynamic" pixels); on the default scenario (600 images)
-//! it is above in both (see `ufo-bench pseudo-label --segmenter network`). Both are printed.
+//! of the CI camera's 160 x 100, 250 steps) it scored 0.484 mIoU against the classifier's 0.271
+//! (accuracy 0.910 against 0.797; puddles and rubble at 0); on the default scenario see
+//! `ufo-bench pseudo-label --segmenter network`. Both are printed.
 
 use sim::drive::routes;
 use sim::simulate::Simulator;
@@ -22,9 +22,9 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
         width: 160,
         height: 100,
         steps: 250,
-        batch: 4,
         learning_rate: 3e-3,
         seed: 7,
+        ..SegTrainConfig::lean()
     };
     let sample = |f: &sim::Frame| SegSample {
         rgb: resize_rgb(

@@ -11,8 +11,8 @@ use serde::Serialize;
 use sim::Class;
 use ufo::Segmenter;
 use ufo::nn::seg2d::{
-    ColourClassifier, SegNet, SegSample, SegTrainConfig, one_hot_features, resize_label, resize_rgb, segment,
-    segment_with_features, train,
+    ColourClassifier, SegNet, SegSample, SegTrainConfig, image_features, one_hot_features, resize_label, resize_rgb,
+    segment, train,
 };
 use ufo::voxel::FeatureMap;
 
@@ -59,7 +59,7 @@ impl ImageSegmenter {
         let (w, h) = (f.image.width as usize, f.image.height as usize);
         match self {
             ImageSegmenter::Oracle(_) => one_hot_features(&self.segment(f), w, h, 80, 50),
-            ImageSegmenter::Network(model, cfg) => segment_with_features(model, cfg, &f.image.rgb, w, h).1,
+            ImageSegmenter::Network(model, cfg) => image_features(model, cfg, &f.image.rgb, w, h),
         }
     }
 

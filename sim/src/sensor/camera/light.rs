@@ -112,6 +112,16 @@ fn smoothstep(e0: f32, e1: f32, x: f32) -> f32 {
     t * t * (3.0 - 2.0 * t)
 }
 
+/// The colour of a clear sky's sun (before its strength) and of its sky-dome light (before the
+/// dome's strength), for a sun whose elevation has sine `sin_el`.
+fn clear_light(sin_el: f32) -> ([f32; 3], [f32; 3]) {
+    let high = smoothstep(0.0, 0.6, sin_el);
+    (
+        lerp3([1.0, 0.62, 0.36], [1.0, 0.96, 0.88], high),
+        lerp3([0.30, 0.30, 0.34], [0.34, 0.36, 0.42], high),
+    )
+}
+
 impl Look {
     /// The look a scenario asks for.
     pub fn from_spec(spec: &ScenarioSpec) -> Look {
@@ -157,7 +167,7 @@ impl Look {
         // Low sun: its light crosses more air, loses blue and strength (warm, dim); the sky
         // around the horizon warms with it.
         let high = smoothstep(0.0, 0.6, sin_el);
-        let sun_clear = lerp3([1.0, 0.62, 0.36], [1.0, 0.96, 0.88], high);
+        let (sun_clear, clear_ambient) = clear_light(sin_el);
         let sun_strength = 0.85 * (1.0 - o).powi(2);
         let sun_rgb = sun_clear.map(|v| v * sun_strength);
         let horizon_clear = lerp3([0.86, 0.72, 0.58], [0.78, 0.84, 0.90], high);
@@ -167,16 +177,14 @@ impl Look {
         let zenith_rgb = lerp3(zenith_clear, [grey * 0.9, grey * 0.92, grey * 0.95], o);
         // Light from the sky dome: bluish under a clear sky, grey and stronger under cloud (the
         // sun's light scattered), weaker with a low sun.
-        let clear_ambient = lerp3([0.30, 0.30, 0.34], [0.34, 0.36, 0.42], high);
-        let ambient_rgb = lerp3(clear_ambient, [0.62, 0.63, 0.65], o).map(|v| v * (0.6 + 0.4 * sin_el.sqrt()));
+        let dome = |sin_el: f32| 0.6 + 0.4 * sin_el.sqrt();
+        let ambient_rgb = lerp3(clear_ambient, [0.62, 0.63, 0.65], o).map(|v| v * dome(sin_el));
         let light = |sun: [f32; 3], ambient: [f32; 3], sin_el: f32| luminance(ambient) + luminance(sun) * sin_el;
+        // The reference: a clear sky with the sun 45 degrees high.
         let reference = {
             let s45 = std::f32::consts::FRAC_1_SQRT_2;
-            light(
-                [0.85 * 1.0, 0.85 * 0.96, 0.85 * 0.88],
-                [0.34, 0.36, 0.42].map(|v| v * (0.6 + 0.4 * s45.sqrt())),
-                s45,
-            )
+            let (sun, ambient) = clear_light(s45);
+            light(sun.map(|v| v * 0.85), ambient.map(|v| v * dome(s45)), s45)
         };
         let auto_gain = (reference / light(sun_rgb, ambient_rgb, sin_el).max(1e-3)).clamp(0.25, 4.0);
         SkyLight {
@@ -261,32 +269,35 @@ pub fn develop_with(rgb: &mut [u8], w: usize, h: usize, noise: &SensorNoise, see
     let std: [f32; 256] = std::array::from_fn(|b| 255.0 * (read2 + shot2 * b as f32 / 255.0).sqrt());
     let table = normal_quantiles();
     let tmp: &[f32] = scratch;
-    rgb.par_chunks_mut(row).enumerate().for_each(|(y, out)| {
-        let mut column = vec![0.0f32; row];
-        for (t, &k) in kernel.iter().enumerate() {
-            let sy = (y + t).saturating_sub(r).min(h - 1);
-            for (d, &p) in column.iter_mut().zip(&tmp[sy * row..(sy + 1) * row]) {
-                *d += k * p;
-            }
-        }
-        if noisy {
-            // Value i draws 12 bits of the hash of i / 5: one hash per group of five.
-            let mut j = 0;
-            while j < row {
-                let i = y * row + j;
-                let (hv, first) = (mix_unincremented(seed, (i / 5) as u64), i % 5);
-                let n = (5 - first).min(row - j);
-                for (s, x) in column[j..j + n].iter_mut().enumerate() {
-                    let g = table[((hv >> (12 * (first + s))) & 0xfff) as usize];
-                    *x += std[(x.max(0.0) as usize).min(255)] * g;
+    rgb.par_chunks_mut(row)
+        .enumerate()
+        .for_each_init(Vec::new, |column, (y, out)| {
+            column.clear();
+            column.resize(row, 0.0f32);
+            for (t, &k) in kernel.iter().enumerate() {
+                let sy = (y + t).saturating_sub(r).min(h - 1);
+                for (d, &p) in column.iter_mut().zip(&tmp[sy * row..(sy + 1) * row]) {
+                    *d += k * p;
                 }
-                j += n;
             }
-        }
-        for (o, &x) in out.iter_mut().zip(&column) {
-            *o = (x + 0.5).clamp(0.0, 255.0) as u8;
-        }
-    });
+            if noisy {
+                // Value i draws 12 bits of the hash of i / 5: one hash per group of five.
+                let mut j = 0;
+                while j < row {
+                    let i = y * row + j;
+                    let (hv, first) = (mix_unincremented(seed, (i / 5) as u64), i % 5);
+                    let n = (5 - first).min(row - j);
+                    for (s, x) in column[j..j + n].iter_mut().enumerate() {
+                        let g = table[((hv >> (12 * (first + s))) & 0xfff) as usize];
+                        *x += std[(x.max(0.0) as usize).min(255)] * g;
+                    }
+                    j += n;
+                }
+            }
+            for (o, &x) in out.iter_mut().zip(column.iter()) {
+                *o = (x + 0.5).clamp(0.0, 255.0) as u8;
+            }
+        });
 }
 
 /// The normalised taps of a Gaussian of `sigma` pixels, 2 * ceil(2 sigma) + 1 of them (one
