@@ -14,7 +14,7 @@ use crate::options::{RunOptions, Split};
 use crate::pipeline::methods::{self, MethodResult};
 use crate::pipeline::predict::Predictions;
 use crate::pipeline::pseudo::{self, SequenceAudit};
-use crate::pipeline::segmenter::ImageSegmenter;
+use crate::pipeline::segmenter::{ImageSegmenter, SegmentationReport};
 use crate::pipeline::simulate;
 use crate::pipeline::split::{SplitFrame, load_split};
 use crate::report::table::{self, pct, pct_stat};
@@ -239,8 +239,8 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     report.push_str(&results_section(&rows));
     report.push_str("\n## Pseudo-label audit\n\n");
     report.push_str(&audit_table(audit));
-    if let Some(section) = table::segmentation_section(&out.join("pseudo").join("segmentation.json")) {
-        report.push_str(&section);
+    if let Some(seg) = SegmentationReport::load(&out.join("pseudo")) {
+        report.push_str(&table::segmentation_section(&seg));
     }
     report.push_str("\n## Latency on this machine (one scan and one image per frame)\n\n| method | stage | median ms | p99 ms |\n|---|---|---|---|\n");
     for l in &p.sim_latency {

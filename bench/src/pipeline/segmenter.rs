@@ -136,7 +136,7 @@ impl ImageSegmenter {
 }
 
 /// What training the network gave (also in `segmentation.json`).
-#[derive(Debug, Serialize)]
+#[derive(Debug, Serialize, serde::Deserialize)]
 pub struct SegmentationReport {
     pub training_images: usize,
     pub training_s: f64,
@@ -149,8 +149,18 @@ pub struct SegmentationReport {
     pub colour_classifier_accuracy: Option<f64>,
     /// IoU per class on the held-out frames (classes absent there: null), network and colour
     /// classifier.
+    #[serde(default)]
     pub held_out_class_iou: BTreeMap<String, Option<f64>>,
+    #[serde(default)]
     pub colour_classifier_class_iou: BTreeMap<String, Option<f64>>,
+}
+
+impl SegmentationReport {
+    /// The report a run with the network segmenter left in `pseudo_dir` (its `pseudo/`
+    /// folder); `None` for a run with an oracle segmenter, or a file that does not parse.
+    pub fn load(pseudo_dir: &Path) -> Option<SegmentationReport> {
+        serde_json::from_str(&std::fs::read_to_string(pseudo_dir.join("segmentation.json")).ok()?).ok()
+    }
 }
 
 /// Trains the segmentation network on the `train_*` recordings and scores it on the others.
@@ -253,5 +263,51 @@ impl ImageSegmenter {
                 seg
             }
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What `train_network` writes loads back, and the report's section shows it; a file of an
+    /// older run without the per-class IoU loads with the section's first table only; no
+    /// file (an oracle run) is no report.
+    #[test]
+    fn the_segmentation_report_loads_back_into_the_runs_section() {
+        let dir = crate::scratch("segmentation-report");
+        assert!(SegmentationReport::load(&dir).is_none());
+        let report = SegmentationReport {
+            training_images: 400,
+            training_s: 65.4,
+            first_loss: 2.3,
+            last_loss: 0.26,
+            held_out_mean_iou: Some(0.502),
+            held_out_accuracy: Some(0.908),
+            colour_classifier_mean_iou: Some(0.325),
+            colour_classifier_accuracy: Some(0.796),
+            held_out_class_iou: Class::ALL.iter().map(|c| (c.name().to_string(), Some(0.5))).collect(),
+            colour_classifier_class_iou: Class::ALL.iter().map(|c| (c.name().to_string(), None)).collect(),
+        };
+        let path = dir.join("segmentation.json");
+        std::fs::write(&path, serde_json::to_string(&report).expect("json")).expect("write");
+        let back = SegmentationReport::load(&dir).expect("loads");
+        let section = crate::report::table::segmentation_section(&back);
+        assert!(
+            section.contains("400 images of the training sequences, 65 s"),
+            "{section}"
+        );
+        assert!(section.contains("| network | 50.2 | 90.8 |"), "{section}");
+        assert!(section.contains("| rubble | 50.0 | n/a |"), "{section}");
+        let old = r#"{"training_images": 10, "training_s": 1.0, "first_loss": 2.0, "last_loss": 1.0,
+            "held_out_mean_iou": 0.4, "held_out_accuracy": 0.8, "colour_classifier_mean_iou": 0.3,
+            "colour_classifier_accuracy": 0.7}"#;
+        std::fs::write(&path, old).expect("write");
+        let section = crate::report::table::segmentation_section(&SegmentationReport::load(&dir).expect("loads"));
+        assert!(
+            section.contains("| colour classifier | 30.0 | 70.0 |") && !section.contains("| class |"),
+            "{section}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -6,6 +6,7 @@ use sim::Class;
 
 use crate::pipeline::methods::{Lead, MethodResult, RowStats, Stat};
 use crate::pipeline::predict::PredictSummary;
+use crate::pipeline::segmenter::SegmentationReport;
 
 /// Median and 99th percentile of a stage, milliseconds.
 #[derive(Clone, Debug, Serialize)]
@@ -170,11 +171,8 @@ pub fn count(n: usize, noun: &str) -> String {
 }
 
 /// The report's section on the image segmentation network against the per-pixel colour
-/// classifier, from the `segmentation.json` a run with `--segmenter network` writes (`None`
-/// without one).
-pub fn segmentation_section(path: &std::path::Path) -> Option<String> {
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()?;
-    let f = |key: &str| v.get(key).and_then(|x| x.as_f64());
+/// classifier.
+pub fn segmentation_section(r: &SegmentationReport) -> String {
     let mut s = format!(
         "\n## Image segmentation (held-out frames of the evaluation sequences)\n\n\
          The segmentation network (trained on {} images of the training sequences, {:.0} s) against \
@@ -182,27 +180,24 @@ pub fn segmentation_section(path: &std::path::Path) -> Option<String> {
          16^3 colour bin): what the image tells beyond its colours.\n\n\
          | segmenter | mIoU | accuracy |\n|---|---|---|\n\
          | network | {} | {} |\n| colour classifier | {} | {} |\n",
-        v.get("training_images").and_then(|x| x.as_u64()).unwrap_or(0),
-        f("training_s").unwrap_or(0.0),
-        pct(f("held_out_mean_iou")),
-        pct(f("held_out_accuracy")),
-        pct(f("colour_classifier_mean_iou")),
-        pct(f("colour_classifier_accuracy")),
+        r.training_images,
+        r.training_s,
+        pct(r.held_out_mean_iou),
+        pct(r.held_out_accuracy),
+        pct(r.colour_classifier_mean_iou),
+        pct(r.colour_classifier_accuracy),
     );
-    if let (Some(net), Some(colour)) = (
-        v.get("held_out_class_iou").and_then(|x| x.as_object()),
-        v.get("colour_classifier_class_iou").and_then(|x| x.as_object()),
-    ) {
+    if !r.held_out_class_iou.is_empty() {
         s.push_str("\n| class | network IoU | colour classifier IoU |\n|---|---|---|\n");
         for c in sim::Class::ALL {
-            let get = |m: &serde_json::Map<String, serde_json::Value>| m.get(c.name()).and_then(|x| x.as_f64());
+            let get = |m: &std::collections::BTreeMap<String, Option<f64>>| m.get(c.name()).copied().flatten();
             s.push_str(&format!(
                 "| {} | {} | {} |\n",
                 c.name(),
-                pct(get(net)),
-                pct(get(colour))
+                pct(get(&r.held_out_class_iou)),
+                pct(get(&r.colour_classifier_class_iou))
             ));
         }
     }
-    Some(s)
+    s
 }

@@ -40,6 +40,7 @@ use anyhow::{Context, Result};
 
 use crate::pipeline;
 use crate::pipeline::pseudo::SequenceAudit;
+use crate::pipeline::segmenter::SegmentationReport;
 use crate::report::png;
 use file::{Cell, MethodScores, PlannedCell, SweepFile};
 use plan::{CELL, ERROR, Plan, cell_dir};
@@ -177,9 +178,7 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
     eprintln!("cell {}: running", cell.id);
     let r = pipeline::run::run(&cell.scenario, dir, &cell.options)?;
     let eval: Vec<&SequenceAudit> = r.audit.iter().filter(|a| a.sequence.starts_with("eval")).collect();
-    let segmentation: Option<serde_json::Value> = std::fs::read_to_string(dir.join("pseudo").join("segmentation.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+    let segmentation = SegmentationReport::load(&dir.join("pseudo"));
     let mean = |f: &dyn Fn(&SequenceAudit) -> Option<f64>| {
         let v: Vec<f64> = eval.iter().filter_map(|a| f(a)).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
@@ -203,10 +202,8 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
         converged: r.converged,
         pseudo_accuracy: mean(&|a| a.audit.accuracy_vs_world),
         pseudo_miou: mean(&|a| a.audit.mean_iou_vs_world),
-        segmentation_miou: segmentation.as_ref().and_then(|v| v.get("held_out_mean_iou")?.as_f64()),
-        colour_classifier_miou: segmentation
-            .as_ref()
-            .and_then(|v| v.get("colour_classifier_mean_iou")?.as_f64()),
+        segmentation_miou: segmentation.as_ref().and_then(|s| s.held_out_mean_iou),
+        colour_classifier_miou: segmentation.as_ref().and_then(|s| s.colour_classifier_mean_iou),
     };
     png::write_atomic(&path, &serde_json::to_string_pretty(&result)?)?;
     Ok(result)
