@@ -16,7 +16,7 @@ fn pseudo(c: &mut Criterion) {
         state = state
             .wrapping_mul(6364136223846793005)
             .wrapping_add(1442695040888963407);
-        (state >> 40) as f32 / (1u64 << 24) as f32
+        sim::rng::unit_f32(state)
     };
     // A vehicle driving along x at 0.5 m a frame; points on the ground ahead of it.
     let poses: Vec<Pose> = (0..frames)

@@ -140,8 +140,8 @@ enum Command {
         /// Plain cross-entropy instead of Eq. 5.
         #[arg(long)]
         plain_loss: bool,
-        /// Optimiser steps of batch 8 (default: 12 epochs, 150 to 1500; the paper preset: its 30
-        /// epochs). Training stops earlier once the validation loss has flattened.
+        /// Optimiser steps of batch 8 (default: those of `run --protocol quick`, 8 epochs, 150 to
+        /// 300; the paper preset: its 30 epochs). Training stops earlier once the validation loss has flattened.
         #[arg(long, value_parser = at_least_one)]
         steps: Option<usize>,
         /// Seed of the initial weights, the batch order and the augmentations.

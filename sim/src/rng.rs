@@ -27,6 +27,13 @@ pub fn mix_unincremented(seed: u64, salt: u64) -> u64 {
     finalise(seed ^ salt.wrapping_mul(GAMMA))
 }
 
+/// A uniform in [0, 1) from the top 24 bits of a 64-bit hash (an f32's mantissa: every value
+/// exact, the same on every machine).
+#[inline]
+pub fn unit_f32(h: u64) -> f32 {
+    (h >> 40) as f32 / (1u64 << 24) as f32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

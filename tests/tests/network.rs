@@ -544,6 +544,46 @@ fn training_and_its_validations_are_the_same_run_after_run() {
 }
 
 #[test]
+fn a_training_is_the_same_on_one_thread_on_two_and_beside_another() {
+    // The trainings of a run go side by side, one core each (bench's `pipeline::workers`).
+    // That is sound only if a network's run does not depend on the threads it gets, nor on a
+    // training beside it: burn's flex backend has one random generator for the process, and
+    // its layers draw their weights lazily, at first use (`ufo::nn::seeded` builds under a lock).
+    let net = ci_net(Variant::Ufo);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let held_out: Vec<TrainSample> = (4..6).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = TrainConfig {
+        validate_every: 2,
+        ..TrainConfig::tiny(6)
+    };
+    let other = TrainConfig {
+        seed: cfg.seed + 1,
+        ..cfg.clone()
+    };
+    let run = |cfg: &TrainConfig| {
+        let (_, r) = train(&net, cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
+        (r.losses, r.validation.iter().map(|v| v.loss).collect::<Vec<f32>>())
+    };
+    let pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool")
+    };
+    let one = pool(1).install(|| run(&cfg));
+    let two = pool(2).install(|| run(&cfg));
+    let (beside, other_run) = std::thread::scope(|s| {
+        let a = s.spawn(|| pool(1).install(|| run(&cfg)));
+        let b = s.spawn(|| pool(1).install(|| run(&other)));
+        (a.join().expect("training"), b.join().expect("training"))
+    });
+    assert_eq!(one.1.len(), 3);
+    assert_eq!(one, two, "one thread against two");
+    assert_eq!(one, beside, "alone against beside another training");
+    assert_ne!(one.0, other_run.0, "another seed, another run");
+}
+
+#[test]
 fn inference_is_as_good_as_training_after_a_short_run() {
     // BatchNorm's exponential running statistics (momentum 0.1, from (0, 1)) trail a network
     // trained at a high rate by tens of steps: on the CI scenario, 30 steps left inference at a

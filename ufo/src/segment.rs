@@ -2,7 +2,7 @@
 //! corrupts it with a confusion model (class confusions in blobs, boundary errors, scattered
 //! flips) so that sweeps can set segmentation quality directly.
 
-use sim::rng::mix_unincremented as hash;
+use sim::rng::{mix_unincremented as hash, unit_f32};
 use sim::{Class, UNKNOWN_LABEL};
 
 /// How an image is segmented.
@@ -32,10 +32,6 @@ pub fn confusable(class: u8) -> u8 {
     c.index()
 }
 
-fn unit(h: u64) -> f32 {
-    (h >> 40) as f32 / (1u64 << 24) as f32
-}
-
 impl Segmenter {
     /// Segments frame `index`: returns a class index per pixel.
     pub fn segment(&self, label: &[u8], width: u32, height: u32, index: u64) -> Vec<u8> {
@@ -57,10 +53,10 @@ fn noisy(label: &[u8], w: usize, h: usize, noise: f32, seed: u64) -> Vec<u8> {
     let blobs = (noise * 40.0).round() as u64;
     for b in 0..blobs {
         let (cx, cy) = (
-            unit(hash(seed, 3 * b)) * w as f32,
-            unit(hash(seed, 3 * b + 1)) * h as f32,
+            unit_f32(hash(seed, 3 * b)) * w as f32,
+            unit_f32(hash(seed, 3 * b + 1)) * h as f32,
         );
-        let r = 3.0 + unit(hash(seed, 3 * b + 2)) * 0.08 * w as f32;
+        let r = 3.0 + unit_f32(hash(seed, 3 * b + 2)) * 0.08 * w as f32;
         let (x0, x1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize).min(w - 1));
         let (y0, y1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize).min(h - 1));
         for y in y0..=y1 {
@@ -92,12 +88,12 @@ fn noisy(label: &[u8], w: usize, h: usize, noise: f32, seed: u64) -> Vec<u8> {
                         .then(|| label[ny as usize * w + nx as usize])
                 });
             if let Some(n) = neighbour
-                && unit(hv) < 0.8 * noise
+                && unit_f32(hv) < 0.8 * noise
             {
                 out[i] = n;
                 continue;
             }
-            if unit(hash(hv, 7)) < 0.05 * noise {
+            if unit_f32(hash(hv, 7)) < 0.05 * noise {
                 out[i] = confusable(here);
             }
         }

@@ -481,8 +481,8 @@ pub fn load_weights<M: ModuleSnapshot>(mut model: M, path: &Path) -> Result<M, T
 /// A fresh network on the autodiff device, seeded by `cfg.seed`, and its Adam optimiser.
 pub fn new_training(net_cfg: &NetConfig, cfg: &TrainConfig) -> (FusionNet, ModuleOptimizer) {
     let device = Device::flex().autodiff();
-    device.seed(cfg.seed);
-    (FusionNet::new(net_cfg, &device), AdamConfig::new().init())
+    let model = crate::nn::seeded(&device, cfg.seed, || FusionNet::new(net_cfg, &device));
+    (model, AdamConfig::new().init())
 }
 
 /// A batch ready for the network: voxels, rulebooks and Eq. 5's targets.

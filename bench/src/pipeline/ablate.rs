@@ -53,17 +53,15 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
         (Variant::NoAttention, false),
         (Variant::NoMultiscale, false),
     ];
-    let mut results = Vec::new();
-    for (k, &(variant, weighted)) in runs.iter().enumerate() {
-        eprintln!(
-            "[ablation {}/{}] {}{} ({seeds} seeds)",
-            k + 1,
-            runs.len(),
-            variant.name(),
-            if weighted { "" } else { " (plain loss)" }
-        );
-        results.push(methods::train_and_predict(&p, out, variant, weighted, steps, seeds)?);
-    }
+    eprintln!(
+        "[ablation] {} variants of {seeds} seeds: {}",
+        runs.len(),
+        runs.iter()
+            .map(|&(v, w)| methods::method_name(v, w))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let results = methods::train_and_predict(&p, out, &runs, steps, seeds)?;
     let get = |v: Variant, w: bool| &results[runs.iter().position(|&r| r == (v, w)).expect("run")];
     let mark = |b: bool| if b { "yes" } else { "no" };
     let mut md = format!("# Ablations on `{}`\n\n", scenario.name);

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use sim::Class;
 use ufo::nn::fusion::Variant;
@@ -11,6 +11,7 @@ use ufo::nn::fusion::Variant;
 use crate::pipeline::predict::{PredictSummary, Score, predict_on};
 use crate::pipeline::run::Prepared;
 use crate::pipeline::train::{TrainOptions, TrainSummary, load_model, train_on};
+use crate::pipeline::workers;
 
 /// Mean and sample standard deviation over seeds (`std` needs two values).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
@@ -124,20 +125,29 @@ pub fn seed(k: usize) -> u64 {
     7 + 1000 * k as u64
 }
 
-/// Trains `seeds` networks of one method and predicts the evaluation frames with each:
-/// `models/METHOD/seed-S/`, `predictions/METHOD/seed-S/`.
+/// Trains `seeds` networks of each of `methods` (variant, Eq. 5 weighting) and predicts the
+/// evaluation frames with each: `models/METHOD/seed-S/`, `predictions/METHOD/seed-S/`. The
+/// trainings run side by side ([`workers::run_each`]: on 2 cores, two at a time on one core
+/// each); the predictions follow one after the other on the whole machine, so that their
+/// latencies are those of a network alone.
 pub fn train_and_predict(
     p: &Prepared,
     out: &Path,
-    variant: Variant,
-    weighted: bool,
+    methods: &[(Variant, bool)],
     steps: usize,
     seeds: usize,
-) -> Result<MethodResult> {
-    let method = method_name(variant, weighted);
-    let mut runs = Vec::new();
-    for k in 0..seeds {
-        let seed = seed(k);
+) -> Result<Vec<MethodResult>> {
+    let jobs: Vec<(Variant, bool, u64)> = methods
+        .iter()
+        .flat_map(|&(variant, weighted)| (0..seeds).map(move |k| (variant, weighted, seed(k))))
+        .collect();
+    let model_dir = |variant, weighted, seed: u64| {
+        out.join("models")
+            .join(method_name(variant, weighted))
+            .join(format!("seed-{seed}"))
+    };
+    let mut trained = workers::run_each(jobs.len(), |j| {
+        let (variant, weighted, seed) = jobs[j];
         let opt = TrainOptions {
             variant,
             uncertainty_weighted: weighted,
@@ -145,20 +155,42 @@ pub fn train_and_predict(
             seed,
             crop: p.crop,
         };
-        let dir = out.join("models").join(&method).join(format!("seed-{seed}"));
-        let train = train_on(&p.train_frames, &p.validation_frames, &p.grid, &p.seg, &dir, &opt)?;
-        let model = load_model(&dir)?;
-        let pred_dir = out.join("predictions").join(&method).join(format!("seed-{seed}"));
-        let mut predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
-        if k > 0 {
-            // The first seed's maps go to the results MCAP; the others stay on disk only.
-            predict.predictions.clear();
+        train_on(
+            &p.train_frames,
+            &p.validation_frames,
+            &p.grid,
+            &p.seg,
+            &model_dir(variant, weighted, seed),
+            &opt,
+        )
+    })?
+    .into_iter();
+    let mut results = Vec::new();
+    for &(variant, weighted) in methods {
+        let method = method_name(variant, weighted);
+        let mut runs = Vec::new();
+        for k in 0..seeds {
+            let seed = seed(k);
+            let train = trained.next().context("a training per method and seed")?;
+            let model = load_model(&model_dir(variant, weighted, seed))?;
+            let pred_dir = out.join("predictions").join(&method).join(format!("seed-{seed}"));
+            let mut predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
+            if k > 0 {
+                // The first seed's maps go to the results MCAP; the others stay on disk only.
+                predict.predictions.clear();
+            }
+            runs.push(SeedRun { seed, train, predict });
         }
-        runs.push(SeedRun { seed, train, predict });
+        results.push(method_result(method, variant, weighted, runs));
     }
+    Ok(results)
+}
+
+/// A method's scores over its seeds' runs.
+fn method_result(method: String, variant: Variant, weighted: bool, runs: Vec<SeedRun>) -> MethodResult {
     let scores = || runs.iter().map(|r| &r.predict.scores);
     let aggregated: Vec<&Score> = scores().filter_map(|s| s.exact_aggregated.as_ref()).collect();
-    Ok(MethodResult {
+    MethodResult {
         method,
         variant,
         uncertainty_weighted: weighted,
@@ -169,7 +201,7 @@ pub fn train_and_predict(
         protocol_bias: Stat::of(scores().map(|s| s.protocol_bias())),
         converged: runs.iter().all(|r| r.train.report.plateaued),
         seeds: runs,
-    })
+    }
 }
 
 #[cfg(test)]

@@ -12,3 +12,4 @@ pub mod segmenter;
 pub mod simulate;
 pub mod split;
 pub mod train;
+pub mod workers;

@@ -197,10 +197,13 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
         "[4/5] train UFO and the LiDAR-only baseline ({seeds} seeds each); [5/5] predict the evaluation sequences"
     );
     let t = Instant::now();
-    let mut methods = Vec::new();
-    for variant in [Variant::Ufo, Variant::LidarOnly] {
-        methods.push(methods::train_and_predict(&p, out, variant, true, steps, seeds)?);
-    }
+    let methods = methods::train_and_predict(
+        &p,
+        out,
+        &[(Variant::Ufo, true), (Variant::LidarOnly, true)],
+        steps,
+        seeds,
+    )?;
     stages.push(StageTime {
         stage: "train + predict".into(),
         wall_s: t.elapsed().as_secs_f64(),

@@ -15,7 +15,7 @@ use ufo::train::{TrainConfig, TrainReport, TrainSample, train};
 use crate::options::RunOptions;
 use crate::pipeline::segmenter::ImageSegmenter;
 use crate::pipeline::split::SplitFrame;
-use crate::progress::bar;
+use crate::progress::{bar, line};
 use crate::report::{plot, png};
 
 /// The pipeline preset whose grid this is.
@@ -88,7 +88,7 @@ pub fn train_on(
     );
     let b = bar(cfg.steps, "train");
     b.set_prefix(label.clone());
-    eprintln!(
+    line(&format!(
         "training {label} ({} preset) on {} frames ({} held out): up to {} steps of {} ({:.1} epochs)",
         net.preset,
         samples.len(),
@@ -96,7 +96,7 @@ pub fn train_on(
         cfg.steps,
         cfg.batch,
         cfg.epochs(samples.len())
-    );
+    ));
     let (model, report) = train(
         &net,
         &cfg,
@@ -118,7 +118,7 @@ pub fn train_on(
     b.finish_and_clear();
     let profile = ufo::nn::engine::profile::take();
     if !profile.is_empty() {
-        eprintln!("engine profile (UFO_ENGINE_PROFILE) of {label}:\n{profile}");
+        line(&format!("engine profile (UFO_ENGINE_PROFILE) of {label}:\n{profile}"));
     }
     ufo::train::save_weights(&model, &out.join("model.safetensors"))?;
     png::write_atomic(&out.join("config.json"), &serde_json::to_string_pretty(&net)?)?;

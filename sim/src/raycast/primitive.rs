@@ -200,7 +200,7 @@ mod tests {
         let mut s = seed;
         let mut next = move || {
             s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+            crate::rng::unit_f32(s) * 2.0 - 1.0
         };
         (0..n)
             .map(|_| {

@@ -516,7 +516,7 @@ mod tests {
         let mut s = 12345u64;
         let mut next = move || {
             s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
+            crate::rng::unit_f32(s)
         };
         let (mut missed, mut crossing, mut corner_slips, mut flagged) = (0, 0, 0, 0);
         for k in 0..4000 {

@@ -226,8 +226,7 @@ pub fn train(samples: &[SegSample], cfg: &SegTrainConfig) -> (SegNet, Vec<f32>) 
     use burn::optim::{AdamConfig, GradientsParams};
     assert!(!samples.is_empty(), "training needs images");
     let device = Device::flex().autodiff();
-    device.seed(cfg.seed);
-    let mut model = SegNet::new(&device);
+    let mut model = crate::nn::seeded(&device, cfg.seed, || SegNet::new(&device));
     let mut optim = AdamConfig::new().init();
     let (w, h, k) = (cfg.width, cfg.height, Class::COUNT);
     let weights = class_weights(samples, cfg.class_weight_power);
@@ -443,7 +442,7 @@ mod tests {
                 state = state
                     .wrapping_mul(6364136223846793005)
                     .wrapping_add(1442695040888963407);
-                ((state >> 40) as f32 / (1u64 << 24) as f32) * 0.2
+                sim::rng::unit_f32(state) * 0.2
             })
             .collect();
         let logits = Tensor::<4>::from_data(TensorData::new(data, [1, k, h, w]), &device);

@@ -66,7 +66,7 @@ impl Exposure {
     pub fn for_sequence(spec: &ScenarioSpec, sequence: u64) -> Exposure {
         let c = &spec.sensors.camera;
         let h = mix(mix(spec.world.seed, 0xE4B0), sequence);
-        let signed = |k: u64| 2.0 * ((mix_unincremented(h, k) >> 40) as f32 / (1u64 << 24) as f32) - 1.0;
+        let signed = |k: u64| 2.0 * crate::rng::unit_f32(mix_unincremented(h, k)) - 1.0;
         let gain = (c.exposure_ev + c.exposure_jitter_ev * signed(1)).exp2();
         let (r, b) = (
             1.0 + c.white_balance_jitter * signed(2),
