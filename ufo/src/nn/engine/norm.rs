@@ -67,18 +67,31 @@ pub fn folded(
     (scale, shift)
 }
 
+/// `a` where the ReLU after the normalisation let `y` through (or there is none), else `+0.0`:
+/// the gradient through it, as `if relu && y <= 0.0 { 0.0 } else { a }`. With bit masks, not
+/// a branch: the branch kept the loops from vectorising (a block of rows `[256, 16]` ran 5x
+/// slower, and on this data-dependent branch two threads were slower than one).
+#[inline(always)]
+fn relu_gate(relu: bool, y: f32, a: f32) -> f32 {
+    let blocked = relu & (y <= 0.0);
+    f32::from_bits(a.to_bits() & (blocked as u32).wrapping_sub(1))
+}
+
 /// Lanes of the partial sums of a row: independent accumulators, so that the loops vectorise
 /// (one f32 accumulator would be a chain of dependent adds).
 const LANES: usize = 16;
 
-/// `(sum f(v), sum g(v))` over a row, 16 partial sums each, added in a fixed order.
+/// `(sum f(u, v).0, sum f(u, v).1)` over two rows of the same length, 16 partial sums each,
+/// added in a fixed order. The rows come as slices, not indices, so that the loop has no
+/// bounds checks and vectorises.
 #[inline]
-fn row_sums2(n: usize, mut f: impl FnMut(usize) -> (f32, f32)) -> (f64, f64) {
+fn row_sums2(u: &[f32], v: &[f32], f: impl Fn(f32, f32) -> (f32, f32)) -> (f64, f64) {
     let (mut a, mut b) = ([0.0f32; LANES], [0.0f32; LANES]);
-    let full = n / LANES * LANES;
-    for base in (0..full).step_by(LANES) {
+    let (cu, cv) = (u.chunks_exact(LANES), v[..u.len()].chunks_exact(LANES));
+    let (ru, rv) = (cu.remainder(), cv.remainder());
+    for (xu, xv) in cu.zip(cv) {
         for l in 0..LANES {
-            let (x, y) = f(base + l);
+            let (x, y) = f(xu[l], xv[l]);
             a[l] += x;
             b[l] += y;
         }
@@ -88,8 +101,8 @@ fn row_sums2(n: usize, mut f: impl FnMut(usize) -> (f32, f32)) -> (f64, f64) {
         sa += a[l] as f64;
         sb += b[l] as f64;
     }
-    for i in full..n {
-        let (x, y) = f(i);
+    for (&x, &y) in ru.iter().zip(rv) {
+        let (x, y) = f(x, y);
         sa += x as f64;
         sb += y as f64;
     }
@@ -210,11 +223,12 @@ pub fn moments(x: &[f32], layout: Layout) -> Vec<Moments> {
         Layout::Planes(g) => {
             let w = g.width;
             let n = g.pixels_per_channel() as f64;
-            let sums = plane_sums(g, |start, _| row_sums2(w, |i| (x[start + i], 0.0)));
+            let row = |start: usize| &x[start..start + w];
+            let sums = plane_sums(g, |start, _| row_sums2(row(start), row(start), |v, _| (v, 0.0)));
             let means: Vec<f64> = sums.iter().map(|s| s.0 / n).collect();
             let m2 = plane_sums(g, |start, c| {
                 let m = means[c] as f32;
-                row_sums2(w, |i| ((x[start + i] - m) * (x[start + i] - m), 0.0))
+                row_sums2(row(start), row(start), |v, _| ((v - m) * (v - m), 0.0))
             });
             (0..g.channels)
                 .map(|c| {
@@ -304,19 +318,18 @@ pub fn backward(
                 .map(|k| {
                     let (r0, r1) = (k * block, ((k + 1) * block).min(rows));
                     let (mut sb, mut sg) = (vec![0.0f32; c], vec![0.0f32; c]);
+                    // Every slice of length c, indexed by channel: no bounds checks.
+                    let (sc, sh, mean, is) = (&scale[..c], &shift[..c], &stats.mean[..c], &stats.inv_std[..c]);
+                    let (b, g) = (&mut sb[..c], &mut sg[..c]);
                     for (zr, dr) in z[r0 * c..r1 * c]
                         .chunks_exact(c)
                         .zip(da[r0 * c..r1 * c].chunks_exact(c))
                     {
-                        let per = zr
-                            .iter()
-                            .zip(dr)
-                            .zip(scale.iter().zip(&shift))
-                            .zip(stats.mean.iter().zip(&stats.inv_std));
-                        for ((((&v, &a), (&sc, &sh)), (&m, &is)), (b, g)) in per.zip(sb.iter_mut().zip(sg.iter_mut())) {
-                            let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
-                            *b += d;
-                            *g += d * ((v - m) * is);
+                        let (zr, dr) = (&zr[..c], &dr[..c]);
+                        for ch in 0..c {
+                            let d = relu_gate(relu, zr[ch] * sc[ch] + sh[ch], dr[ch]);
+                            b[ch] += d;
+                            g[ch] += d * ((zr[ch] - mean[ch]) * is[ch]);
                         }
                     }
                     sb.iter().zip(&sg).map(|(&a, &b)| (a as f64, b as f64)).collect()
@@ -333,9 +346,9 @@ pub fn backward(
         }
         Layout::Planes(g) => plane_sums(g, |start, c| {
             let (m, s, sc, sh) = (stats.mean[c], stats.inv_std[c], scale[c], shift[c]);
-            row_sums2(g.width, |i| {
-                let v = z[start + i];
-                let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { da[start + i] };
+            let w = g.width;
+            row_sums2(&z[start..start + w], &da[start..start + w], |v, a| {
+                let d = relu_gate(relu, v * sc + sh, a);
                 (d, d * ((v - m) * s))
             })
         }),
@@ -352,22 +365,24 @@ pub fn backward(
         .collect();
     let mut dz = vec![0.0f32; layout.len()];
     match layout {
-        Layout::Rows { c, .. } => dz.par_chunks_mut(c * 256).enumerate().for_each(|(blk, out)| {
-            let base = blk * c * 256;
-            for (r, orow) in out.chunks_exact_mut(c).enumerate() {
-                let i0 = base + r * c;
-                let (zr, dr) = (&z[i0..i0 + c], &da[i0..i0 + c]);
-                let per = zr
-                    .iter()
-                    .zip(dr)
-                    .zip(scale.iter().zip(&shift))
-                    .zip(stats.mean.iter().zip(&stats.inv_std));
-                for ((((&v, &a), (&sc, &sh)), (&m, &is)), (o, kc)) in per.zip(orow.iter_mut().zip(&k)) {
-                    let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
-                    *o = kc.0 * (d - kc.1 - (v - m) * is * kc.2);
-                }
-            }
-        }),
+        Layout::Rows { c, .. } => {
+            let (sc, sh, mean, is) = (&scale[..c], &shift[..c], &stats.mean[..c], &stats.inv_std[..c]);
+            let kc: Vec<f32> = k.iter().map(|k| k.0).collect();
+            let kb: Vec<f32> = k.iter().map(|k| k.1).collect();
+            let kg: Vec<f32> = k.iter().map(|k| k.2).collect();
+            let (kc, kb, kg) = (&kc[..c], &kb[..c], &kg[..c]);
+            dz.par_chunks_mut(c * 256)
+                .zip(z.par_chunks(c * 256).zip(da.par_chunks(c * 256)))
+                .for_each(|(out, (zb, db))| {
+                    for (orow, (zr, dr)) in out.chunks_exact_mut(c).zip(zb.chunks_exact(c).zip(db.chunks_exact(c))) {
+                        let (orow, zr, dr) = (&mut orow[..c], &zr[..c], &dr[..c]);
+                        for ch in 0..c {
+                            let (v, d) = (zr[ch], relu_gate(relu, zr[ch] * sc[ch] + sh[ch], dr[ch]));
+                            orow[ch] = kc[ch] * (d - kb[ch] - (v - mean[ch]) * is[ch] * kg[ch]);
+                        }
+                    }
+                })
+        }
         Layout::Planes(g) => {
             let out = Out(dz.as_mut_ptr());
             (0..g.batch * g.channels).into_par_iter().for_each(|bc| {
@@ -384,7 +399,7 @@ pub fn backward(
                         .zip(&z[start..start + g.width])
                         .zip(&da[start..start + g.width])
                     {
-                        let d = if relu && v * sc + sh <= 0.0 { 0.0 } else { a };
+                        let d = relu_gate(relu, v * sc + sh, a);
                         *o = kc * (d - kb - (v - m) * s * kg);
                     }
                 }
@@ -406,10 +421,13 @@ pub fn backward(
 /// `sum` of every channel's values (f64 accumulation, fixed order).
 pub fn channel_sums(x: &[f32], layout: Layout) -> Vec<f32> {
     match layout {
-        Layout::Planes(g) => plane_sums(g, |start, _| row_sums2(g.width, |i| (x[start + i], 0.0)))
-            .into_iter()
-            .map(|s| s.0 as f32)
-            .collect(),
+        Layout::Planes(g) => plane_sums(g, |start, _| {
+            let row = &x[start..start + g.width];
+            row_sums2(row, row, |v, _| (v, 0.0))
+        })
+        .into_iter()
+        .map(|s| s.0 as f32)
+        .collect(),
         Layout::Rows { n, c } => {
             let block = 256;
             let parts: Vec<Vec<f32>> = (0..n.div_ceil(block))
@@ -443,6 +461,32 @@ mod tests {
         (0..n)
             .map(|i| ((i as u64 * 2654435761 + seed * 97) % 1999) as f32 / 999.0 - 1.0)
             .collect()
+    }
+
+    #[test]
+    fn the_relu_gate_is_the_branch_it_replaces() {
+        let values = [
+            -1.0f32,
+            -0.0,
+            0.0,
+            1e-30,
+            2.0,
+            f32::NAN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ];
+        for &y in &values {
+            for &a in &values {
+                for relu in [false, true] {
+                    let want = if relu && y <= 0.0 { 0.0 } else { a };
+                    assert_eq!(
+                        relu_gate(relu, y, a).to_bits(),
+                        want.to_bits(),
+                        "relu {relu}, y {y}, a {a}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
