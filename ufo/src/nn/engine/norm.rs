@@ -69,8 +69,9 @@ pub fn folded(
 
 /// `a` where the ReLU after the normalisation let `y` through (or there is none), else `+0.0`:
 /// the gradient through it, as `if relu && y <= 0.0 { 0.0 } else { a }`. With bit masks, not
-/// a branch: the branch kept the loops from vectorising (a block of rows `[256, 16]` ran 5x
-/// slower, and on this data-dependent branch two threads were slower than one).
+/// a branch: the branch kept the loops from vectorising (pass 1 on rows `[40000, 16]` with
+/// half the values blocked: 1.8 ms on one thread and 5.5 ms on two with the branch, 1.2 and
+/// 0.6 ms with the mask).
 #[inline(always)]
 fn relu_gate(relu: bool, y: f32, a: f32) -> f32 {
     let blocked = relu & (y <= 0.0);
@@ -354,22 +355,15 @@ pub fn backward(
         }),
     };
     // Pass 2: dz.
-    let k: Vec<(f32, f32, f32)> = (0..channels)
-        .map(|c| {
-            (
-                gamma[c] * stats.inv_std[c],
-                (sums[c].0 / n) as f32,
-                (sums[c].1 / n) as f32,
-            )
-        })
-        .collect();
+    // Per channel: gamma * inv_std, mean dy and mean dy * x_hat, one array each (the rows'
+    // loop indexes them by channel).
+    let kc: Vec<f32> = (0..channels).map(|c| gamma[c] * stats.inv_std[c]).collect();
+    let kb: Vec<f32> = sums.iter().map(|s| (s.0 / n) as f32).collect();
+    let kg: Vec<f32> = sums.iter().map(|s| (s.1 / n) as f32).collect();
     let mut dz = vec![0.0f32; layout.len()];
     match layout {
         Layout::Rows { c, .. } => {
             let (sc, sh, mean, is) = (&scale[..c], &shift[..c], &stats.mean[..c], &stats.inv_std[..c]);
-            let kc: Vec<f32> = k.iter().map(|k| k.0).collect();
-            let kb: Vec<f32> = k.iter().map(|k| k.1).collect();
-            let kg: Vec<f32> = k.iter().map(|k| k.2).collect();
             let (kc, kb, kg) = (&kc[..c], &kb[..c], &kg[..c]);
             dz.par_chunks_mut(c * 256)
                 .zip(z.par_chunks(c * 256).zip(da.par_chunks(c * 256)))
@@ -389,7 +383,7 @@ pub fn backward(
                 let (b, c) = (bc / g.channels, bc % g.channels);
                 let p = out;
                 let (m, s, sc, sh) = (stats.mean[c], stats.inv_std[c], scale[c], shift[c]);
-                let (kc, kb, kg) = k[c];
+                let (kc, kb, kg) = (kc[c], kb[c], kg[c]);
                 for y in 0..g.height {
                     let start = g.at(b, c, y, 0);
                     // SAFETY: plane (b, c) is written by this item only.
