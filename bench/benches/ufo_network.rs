@@ -239,6 +239,7 @@ fn network(c: &mut Criterion) {
         let train = samples(&batch, &net);
         let cfg = TrainConfig {
             augment: true,
+            batch: 8,
             ..TrainConfig::fast(1000)
         };
         let (model, mut optim) = new_training(&net, &cfg);

@@ -140,10 +140,14 @@ enum Command {
         /// Plain cross-entropy instead of Eq. 5.
         #[arg(long)]
         plain_loss: bool,
-        /// Optimiser steps of batch 8 (default: those of `run --protocol quick`, 8 epochs, 150 to
-        /// 300; the paper preset: its 30 epochs). Training stops earlier once the validation loss has flattened.
+        /// Optimiser steps (default: those of `run --protocol quick`, 8 epochs of 1,200 to 2,400
+        /// frames; the paper preset without `--batch`: its 30 epochs of 8). Training stops
+        /// earlier once the validation loss has flattened.
         #[arg(long, value_parser = at_least_one)]
         steps: Option<usize>,
+        /// Frames per step (default 2; the paper preset: the paper's 8).
+        #[arg(long, value_parser = at_least_one)]
+        batch: Option<usize>,
         /// Seed of the initial weights, the batch order and the augmentations.
         #[arg(long, default_value_t = bench::pipeline::methods::seed(0))]
         seed: u64,
@@ -428,6 +432,7 @@ fn dispatch(command: Command) -> Result<()> {
             variant,
             plain_loss,
             steps,
+            batch,
             seed,
             stride,
         } => {
@@ -435,6 +440,7 @@ fn dispatch(command: Command) -> Result<()> {
                 variant: variant.into(),
                 uncertainty_weighted: !plain_loss,
                 steps,
+                batch,
                 seed,
                 crop: pseudo::height_crop(&labels)?,
             };

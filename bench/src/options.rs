@@ -139,9 +139,9 @@ pub fn unit_interval(s: &str) -> Result<f32, String> {
 }
 
 /// How much a run measures: `quick` fits the default scenario into about 15 minutes on 2
-/// cores (every 3rd frame, 3 seeds, 8 epochs of 150 to 300 steps); `full` is the longer
-/// protocol for users with hours (or a GPU): every frame, 5 seeds, the paper's budget of 30
-/// epochs, and at least the `lean` preset.
+/// cores (every 3rd frame, 3 seeds, 8 epochs of 1,200 to 2,400 frames in steps of 2 frames);
+/// `full` is the longer protocol for users with hours (or a GPU): every frame, 5 seeds, the
+/// paper's budget of 30 epochs in its batches of 8, and at least the `lean` preset.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Protocol {
@@ -166,11 +166,16 @@ pub struct RunOptions {
     /// The protocol (defaults of steps, seeds and strides).
     #[arg(long, value_enum, default_value_t = RunOptions::default().protocol)]
     pub protocol: Protocol,
-    /// Optimiser steps (batch 8) of each fusion network; default: sized to the training
-    /// frames (8 epochs, 150 to 300 steps; `full`: the paper's 30 epochs). Training stops
-    /// earlier when the validation loss has flattened.
+    /// Optimiser steps of each fusion network (of `--batch` frames each); default: sized to
+    /// the training frames (8 epochs of 1,200 to 2,400 frames; `full`: the paper's 30 epochs).
+    /// Training stops earlier when the validation loss has flattened.
     #[arg(long, value_parser = at_least_one)]
     pub steps: Option<usize>,
+    /// Frames per optimiser step of the fusion networks. Default 2 (on 2 cores a frame costs
+    /// about the same in any batch, and smaller batches reach a lower validation loss in the
+    /// same time); `full`: the paper's 8.
+    #[arg(long, value_parser = at_least_one)]
+    pub batch: Option<usize>,
     /// Seeds per method: scores are means and spreads over them. Default 3 (`full`: 5).
     #[arg(long, value_parser = at_least_one)]
     pub seeds: Option<usize>,
@@ -190,6 +195,7 @@ impl Default for RunOptions {
             seg_steps: 300,
             protocol: Protocol::Quick,
             steps: None,
+            batch: None,
             seeds: None,
             train_stride: None,
             eval_stride: None,
@@ -220,12 +226,21 @@ impl RunOptions {
         })
     }
 
-    /// Optimiser steps for `frames` training frames of batch 8.
+    /// Frames per optimiser step.
+    pub fn batch(&self) -> usize {
+        self.batch.unwrap_or(match self.protocol {
+            Protocol::Quick => ufo::train::FAST_BATCH,
+            Protocol::Full => 8,
+        })
+    }
+
+    /// Optimiser steps (of [`RunOptions::batch`] frames) for `frames` training frames: the
+    /// quick protocol sees 8 epochs of them, at least 1,200 and at most 2,400 frames.
     pub fn steps_for(&self, frames: usize) -> usize {
-        let epoch = frames.div_ceil(8).max(1);
+        let batch = self.batch();
         self.steps.unwrap_or(match self.protocol {
-            Protocol::Quick => (8 * epoch).clamp(150, 300),
-            Protocol::Full => 30 * epoch,
+            Protocol::Quick => (8 * frames).clamp(1200, 2400).div_ceil(batch),
+            Protocol::Full => 30 * frames.div_ceil(batch).max(1),
         })
     }
 
@@ -235,6 +250,7 @@ impl RunOptions {
         for (field, v) in [
             ("seg_steps", Some(self.seg_steps)),
             ("steps", self.steps),
+            ("batch", self.batch),
             ("seeds", self.seeds),
             ("train_stride", self.train_stride),
             ("eval_stride", self.eval_stride),
@@ -300,10 +316,18 @@ mod tests {
                 quick.seeds(),
                 quick.steps_for(80),
                 quick.steps_for(228),
-                quick.steps_for(8000)
+                quick.steps_for(8000),
+                quick.batch()
             ),
-            (3, 150, 232, 300)
+            (3, 600, 912, 1200, 2)
         );
+        // The paper's batch with the quick protocol: the same frames in a quarter the steps.
+        let quick8 = RunOptions {
+            batch: Some(8),
+            ..RunOptions::default()
+        };
+        assert_eq!((quick8.steps_for(80), quick8.steps_for(228)), (150, 228));
+        assert_eq!(full.batch(), 8);
         assert!(
             message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),
             "{message}"

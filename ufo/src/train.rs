@@ -71,6 +71,9 @@ impl Schedule {
     }
 }
 
+/// Frames per step of [`TrainConfig::fast`].
+pub const FAST_BATCH: usize = 2;
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -133,11 +136,17 @@ impl TrainConfig {
         }
     }
 
-    /// Sized for 2 cores: batch 8, a higher peak (5e-3: on the default scenario, 145 steps
-    /// reached a validation loss of 0.94 at 1e-3, 0.77 at 2e-3, 0.73 at 3e-3 and 0.67 at 5e-3)
-    /// with 5% warm-up and a cosine to 5%,
+    /// Sized for 2 cores: batch [`FAST_BATCH`] (2), a higher peak (5e-3: on the default
+    /// scenario at batch 8, 145 steps reached a validation loss of 0.94 at 1e-3, 0.77 at 2e-3,
+    /// 0.73 at 3e-3 and 0.67 at 5e-3) with 5% warm-up and a cosine to 5%,
     /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement once half
     /// the budget is spent.
+    ///
+    /// Why batch 2 and not the paper's 8: at the same frames seen (640, default scenario, every
+    /// 3rd frame, seed 7, one sitting) the validation loss reached 0.749 at batch 8 (80 steps,
+    /// 106 s), 0.655-0.668 at batch 4 (160 steps, 7e-3 and 5e-3, 105-117 s) and 0.606 at batch 2
+    /// (320 steps, 110 s): on 2 cores a frame costs about the same in any batch, so smaller
+    /// batches buy more updates for the same time. [`TrainConfig::paper`] keeps 8.
     pub fn fast(steps: usize) -> TrainConfig {
         let steps = steps.max(1);
         TrainConfig {
@@ -146,7 +155,7 @@ impl TrainConfig {
                 warmup_steps: (steps / 20).max(1),
                 final_fraction: 0.05,
             },
-            batch: 8,
+            batch: FAST_BATCH,
             steps,
             checkpoint_every: (steps / 10).max(1),
             validate_every: (steps / 20).max(1),

@@ -135,6 +135,7 @@ pub fn train_and_predict(
     out: &Path,
     methods: &[(Variant, bool)],
     steps: usize,
+    batch: usize,
     seeds: usize,
 ) -> Result<Vec<MethodResult>> {
     let jobs: Vec<(Variant, bool, u64)> = methods
@@ -152,6 +153,7 @@ pub fn train_and_predict(
             variant,
             uncertainty_weighted: weighted,
             steps: Some(steps),
+            batch: Some(batch),
             seed,
             crop: p.crop,
         };

@@ -44,8 +44,11 @@ pub struct TrainSummary {
 pub struct TrainOptions {
     pub variant: Variant,
     pub uncertainty_weighted: bool,
-    /// Optimiser steps (batch 8; the paper preset: the paper's 30 epochs when `None`).
+    /// Optimiser steps (default: those of `run --protocol quick` for the batch; the paper
+    /// preset with neither steps nor batch given: the paper's configuration, 30 epochs of 8).
     pub steps: Option<usize>,
+    /// Frames per step (default: [`ufo::train::FAST_BATCH`]; the paper preset: 8).
+    pub batch: Option<usize>,
     pub seed: u64,
     /// The pseudo-labels' height crop (the network voxelises with the same).
     pub crop: HeightCrop,
@@ -53,9 +56,18 @@ pub struct TrainOptions {
 
 /// The training configuration of a preset for `frames` training frames.
 pub fn train_config(preset: PipelinePreset, frames: usize, opt: &TrainOptions) -> TrainConfig {
-    let mut cfg = match (preset, opt.steps) {
-        (PipelinePreset::Paper, None) => TrainConfig::paper(frames),
-        (_, steps) => TrainConfig::fast(steps.unwrap_or_else(|| RunOptions::default().steps_for(frames))),
+    let mut cfg = match (preset, opt.steps, opt.batch) {
+        (PipelinePreset::Paper, None, None) => TrainConfig::paper(frames),
+        (_, steps, batch) => {
+            let sized = RunOptions {
+                batch,
+                ..RunOptions::default()
+            };
+            TrainConfig {
+                batch: sized.batch(),
+                ..TrainConfig::fast(steps.unwrap_or_else(|| sized.steps_for(frames)))
+            }
+        }
     };
     cfg.uncertainty_weighted = opt.uncertainty_weighted;
     cfg.seed = opt.seed;
@@ -215,4 +227,45 @@ pub fn load_model(dir: &Path) -> Result<FusionNet> {
         FusionNet::new(&net, &Device::flex()),
         &dir.join("model.safetensors"),
     )?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn options(steps: Option<usize>, batch: Option<usize>) -> TrainOptions {
+        TrainOptions {
+            variant: Variant::Ufo,
+            uncertainty_weighted: true,
+            steps,
+            batch,
+            seed: 7,
+            crop: HeightCrop::Terrain,
+        }
+    }
+
+    #[test]
+    fn the_budget_is_in_frames_and_the_batch_sets_the_steps() {
+        // The default: batch 2, 8 epochs of 228 frames.
+        let cfg = train_config(PipelinePreset::Ci, 228, &options(None, None));
+        assert_eq!((cfg.batch, cfg.steps, cfg.validate_every), (2, 912, 45));
+        // The paper's batch: the same frames in a quarter of the steps.
+        let cfg = train_config(PipelinePreset::Ci, 228, &options(None, Some(8)));
+        assert_eq!((cfg.batch, cfg.steps), (8, 228));
+        // Steps given: taken as they are, in the batch given or the default one.
+        assert_eq!(
+            train_config(PipelinePreset::Lean, 228, &options(Some(50), None)).steps,
+            50
+        );
+        // The paper preset with neither: the paper's configuration, 30 epochs of 8.
+        let cfg = train_config(PipelinePreset::Paper, 80, &options(None, None));
+        assert_eq!(
+            cfg,
+            TrainConfig {
+                seed: 7,
+                ..TrainConfig::paper(80)
+            }
+        );
+        assert_eq!((cfg.batch, cfg.steps), (8, 300));
+    }
 }
