@@ -145,7 +145,7 @@ enum Command {
         /// earlier once the validation loss has flattened.
         #[arg(long, value_parser = at_least_one)]
         steps: Option<usize>,
-        /// Frames per step (default 2; the paper preset: the paper's 8).
+        /// Frames per step (default 2; the paper preset without `--steps`: the paper's 8).
         #[arg(long, value_parser = at_least_one)]
         batch: Option<usize>,
         /// Seed of the initial weights, the batch order and the augmentations.

@@ -230,7 +230,7 @@ impl RunOptions {
     pub fn batch(&self) -> usize {
         self.batch.unwrap_or(match self.protocol {
             Protocol::Quick => ufo::train::FAST_BATCH,
-            Protocol::Full => 8,
+            Protocol::Full => ufo::train::TrainConfig::paper(1).batch,
         })
     }
 

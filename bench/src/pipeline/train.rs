@@ -47,7 +47,8 @@ pub struct TrainOptions {
     /// Optimiser steps (default: those of `run --protocol quick` for the batch; the paper
     /// preset with neither steps nor batch given: the paper's configuration, 30 epochs of 8).
     pub steps: Option<usize>,
-    /// Frames per step (default: [`ufo::train::FAST_BATCH`]; the paper preset: 8).
+    /// Frames per step (default: [`ufo::train::FAST_BATCH`]; the paper preset without
+    /// `steps`: the paper's 8).
     pub batch: Option<usize>,
     pub seed: u64,
     /// The pseudo-labels' height crop (the network voxelises with the same).
