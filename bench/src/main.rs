@@ -148,6 +148,11 @@ enum Command {
         /// Frames per step (default 2; the paper preset without `--steps`: the paper's 8).
         #[arg(long, value_parser = at_least_one)]
         batch: Option<usize>,
+        /// Class weights of the loss: each cell's term times (median frequency / frequency of
+        /// its class)^POWER over the training pseudo-labels, in [0, 1] (default 0.5; the paper
+        /// preset without `--steps` and `--batch`: 0, the paper's loss).
+        #[arg(long, value_name = "POWER", value_parser = unit_interval)]
+        class_weights: Option<f32>,
         /// Seed of the initial weights, the batch order and the augmentations.
         #[arg(long, default_value_t = bench::pipeline::methods::seed(0))]
         seed: u64,
@@ -433,6 +438,7 @@ fn dispatch(command: Command) -> Result<()> {
             plain_loss,
             steps,
             batch,
+            class_weights,
             seed,
             stride,
         } => {
@@ -441,6 +447,7 @@ fn dispatch(command: Command) -> Result<()> {
                 uncertainty_weighted: !plain_loss,
                 steps,
                 batch,
+                class_weights,
                 seed,
                 crop: pseudo::height_crop(&labels)?,
             };

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 use sim::scenario::PipelinePreset;
 use sim::scenario::spec::HeightCrop;
 use ufo::nn::fusion::Variant;
+use ufo::nn::seg2d::SegTrainConfig;
 
 /// Where the pseudo-labels and the image features come from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
@@ -176,6 +177,12 @@ pub struct RunOptions {
     /// same time); `full`: the paper's 8.
     #[arg(long, value_parser = at_least_one)]
     pub batch: Option<usize>,
+    /// Class weights of the fusion networks' loss: each cell's Eq. 5 term times (median
+    /// frequency / frequency of its class)^POWER over the training pseudo-labels, scaled to a
+    /// mean of 1. 0 is the paper's loss, 1 balances the classes fully. Default 0.5 (`full`: 0,
+    /// the paper's).
+    #[arg(long, value_name = "POWER", value_parser = unit_interval)]
+    pub class_weights: Option<f32>,
     /// Seeds per method: scores are means and spreads over them. Default 3 (`full`: 5).
     #[arg(long, value_parser = at_least_one)]
     pub seeds: Option<usize>,
@@ -192,10 +199,11 @@ impl Default for RunOptions {
         RunOptions {
             segmenter: SegmenterKind::Network,
             noise: 0.2,
-            seg_steps: 300,
+            seg_steps: SegTrainConfig::lean().steps,
             protocol: Protocol::Quick,
             steps: None,
             batch: None,
+            class_weights: None,
             seeds: None,
             train_stride: None,
             eval_stride: None,
@@ -234,6 +242,15 @@ impl RunOptions {
         })
     }
 
+    /// The exponent of the fusion networks' class weights
+    /// ([`ufo::train::TrainConfig::with_class_weights`]).
+    pub fn class_weights(&self) -> f32 {
+        self.class_weights.unwrap_or(match self.protocol {
+            Protocol::Quick => ufo::train::FAST_CLASS_WEIGHTS,
+            Protocol::Full => 0.0,
+        })
+    }
+
     /// Optimiser steps (of [`RunOptions::batch`] frames) for `frames` training frames: the
     /// quick protocol sees 8 epochs of them, at least 1,200 and at most 2,400 frames.
     pub fn steps_for(&self, frames: usize) -> usize {
@@ -263,6 +280,11 @@ impl RunOptions {
         }
         if !(0.0..=1.0).contains(&self.noise) {
             errors.push(format!("run.noise = {}: must be in [0, 1]", self.noise));
+        }
+        if let Some(p) = self.class_weights
+            && !(0.0..=1.0).contains(&p)
+        {
+            errors.push(format!("run.class_weights = {p}: must be in [0, 1]"));
         }
         if errors.is_empty() {
             Ok(())
@@ -328,6 +350,10 @@ mod tests {
         };
         assert_eq!((quick8.steps_for(80), quick8.steps_for(228)), (150, 228));
         assert_eq!(full.batch(), 8);
+        assert_eq!(
+            (quick.class_weights(), full.class_weights()),
+            (ufo::train::FAST_CLASS_WEIGHTS, 0.0)
+        );
         assert!(
             message.contains("run.train_stride = 0") && message.contains("run.noise = 2"),
             "{message}"

@@ -10,6 +10,7 @@ use sim::simulate::Simulator;
 use sim::{Scenario, World};
 use ufo::ConfusionMatrix;
 use ufo::nn::seg2d::{ColourClassifier, SegSample, SegTrainConfig, resize_label, resize_rgb, segment, train};
+use ufo::train::Schedule;
 
 #[test]
 fn the_network_learns_and_is_scored_against_a_colour_classifier() {
@@ -23,6 +24,10 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
         height: 100,
         steps: 250,
         learning_rate: 3e-3,
+        schedule: Schedule::WarmupCosine {
+            warmup_steps: 15,
+            final_fraction: 0.02,
+        },
         seed: 7,
         ..SegTrainConfig::lean()
     };

@@ -74,6 +74,15 @@ impl Schedule {
 /// Frames per step of [`TrainConfig::fast`].
 pub const FAST_BATCH: usize = 2;
 
+/// The class weights' exponent of the 2-core runs ([`TrainConfig::with_class_weights`]; the
+/// paper's loss is 0). With a budget of a few epochs an unweighted network predicts none of
+/// the rare classes. On the default scenario (UFO, 300 steps of 2 frames, every 3rd training
+/// frame, scored on every evaluation frame), seeds 7 and 1007: 33.3 and 34.0 mIoU against
+/// pseudo truth, 25.2 and 24.5 against exact truth on the observed cells at 0.5; 29.5 and
+/// 28.9, 21.8 and 21.6 unweighted (bush at 0 IoU); 28.3 and 20.7 at 1 (seed 7: `dynamic`
+/// predicted where there is none). Overall accuracy falls by 1.5-2 points at 0.5.
+pub const FAST_CLASS_WEIGHTS: f32 = 0.5;
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -88,6 +97,11 @@ pub struct TrainConfig {
     pub tau: f32,
     /// Eq. 5 (true) or plain cross-entropy (false).
     pub uncertainty_weighted: bool,
+    /// A factor per class on every cell's loss (the paper's: 1 for every class; see
+    /// [`TrainConfig::with_class_weights`]). Part of the objective, so the validation loss
+    /// uses them too.
+    #[serde(default = "unit_class_weights")]
+    pub class_weights: [f32; Class::COUNT],
     /// Flip, +-5 m translation, +-pi/4 rotation.
     pub augment: bool,
     /// Initial weights, batch order and augmentations.
@@ -125,6 +139,7 @@ impl TrainConfig {
             steps: 30 * epoch,
             tau: 0.5,
             uncertainty_weighted: true,
+            class_weights: unit_class_weights(),
             augment: true,
             seed: 7,
             checkpoint_every: epoch,
@@ -178,6 +193,31 @@ impl TrainConfig {
         }
     }
 
+    /// With class weights (median frequency / frequency)^`power` of the labelled cells of
+    /// `samples` ([`inverse_frequency_weights`]), scaled so that the mean weight of a labelled
+    /// cell is 1 (the loss keeps its scale); `power` 0 gives the paper's unit weights.
+    pub fn with_class_weights(self, samples: &[TrainSample], power: f32) -> TrainConfig {
+        if power == 0.0 {
+            return TrainConfig {
+                class_weights: unit_class_weights(),
+                ..self
+            };
+        }
+        let counts = label_counts(samples.iter().map(|s| s.labels.as_slice()));
+        let mut w = inverse_frequency_weights(&counts, power);
+        let total: u64 = counts.iter().sum();
+        let mean: f64 = counts.iter().zip(&w).map(|(&c, &w)| c as f64 * w as f64).sum::<f64>() / total.max(1) as f64;
+        if mean > 0.0 {
+            for x in &mut w {
+                *x = (*x as f64 / mean) as f32;
+            }
+        }
+        TrainConfig {
+            class_weights: w,
+            ..self
+        }
+    }
+
     pub fn steps_per_epoch(&self, samples: usize) -> usize {
         samples.div_ceil(self.batch.max(1)).max(1)
     }
@@ -186,6 +226,40 @@ impl TrainConfig {
     pub fn epochs(&self, samples: usize) -> f64 {
         (self.steps * self.batch) as f64 / samples.max(1) as f64
     }
+}
+
+fn unit_class_weights() -> [f32; Class::COUNT] {
+    [1.0; Class::COUNT]
+}
+
+/// Cells per class in label images (`UNKNOWN_LABEL` and other out-of-range values skipped).
+pub fn label_counts<'a>(labels: impl IntoIterator<Item = &'a [u8]>) -> [u64; Class::COUNT] {
+    let mut counts = [0u64; Class::COUNT];
+    for l in labels {
+        for &c in l {
+            if let Some(n) = counts.get_mut(c as usize) {
+                *n += 1;
+            }
+        }
+    }
+    counts
+}
+
+/// Per-class weights (median frequency / frequency)^`power`, the median over the classes
+/// present, clamped to [0.25, 4]; absent classes get 1. Rare classes would otherwise barely
+/// move the loss, while mIoU weighs them as much as grass; weighed too much, they are
+/// predicted where they are not.
+pub fn inverse_frequency_weights(counts: &[u64; Class::COUNT], power: f32) -> [f32; Class::COUNT] {
+    let mut present: Vec<u64> = counts.iter().copied().filter(|&c| c > 0).collect();
+    present.sort_unstable();
+    let median = present.get(present.len() / 2).copied().unwrap_or(1) as f32;
+    counts.map(|c| {
+        if c == 0 {
+            1.0
+        } else {
+            (median / c as f32).powf(power).clamp(0.25, 4.0)
+        }
+    })
 }
 
 /// Errors of training and checkpoints.
@@ -375,13 +449,15 @@ fn with_param_ids(model: FusionNet, ids: &[u64]) -> FusionNet {
     model.map(&mut Ids(ids, 0))
 }
 
-/// Per cell: the Eq. 5 weight times the one-hot label, `[B, K, H, W]`, and the labelled cells.
+/// Per cell: the Eq. 5 weight times the class weight times the one-hot label, `[B, K, H, W]`,
+/// and the labelled cells.
 pub fn loss_targets(
     labels: &[&[u8]],
     uncertainty: &[&[f32]],
     cells: usize,
     tau: f32,
     weighted: bool,
+    class_weights: &[f32; Class::COUNT],
 ) -> (Vec<f32>, usize) {
     let k = Class::COUNT;
     let mut t = vec![0.0f32; labels.len() * k * cells];
@@ -393,7 +469,8 @@ pub fn loss_targets(
                 continue;
             }
             count += 1;
-            t[(b * k + c as usize) * cells + j] = if weighted { 1.0 / (1.0 + u[j] / tau) } else { 1.0 };
+            let w = if weighted { 1.0 / (1.0 + u[j] / tau) } else { 1.0 };
+            t[(b * k + c as usize) * cells + j] = w * class_weights[c as usize];
         }
     }
     (t, count)
@@ -511,7 +588,14 @@ impl Batch {
         let (voxels, geometry, labels, unc) = prepare(net_cfg, samples, batch);
         let lr: Vec<&[u8]> = labels.iter().map(Vec::as_slice).collect();
         let ur: Vec<&[f32]> = unc.iter().map(Vec::as_slice).collect();
-        let (targets, labelled) = loss_targets(&lr, &ur, net_cfg.voxel.grid.len(), cfg.tau, cfg.uncertainty_weighted);
+        let (targets, labelled) = loss_targets(
+            &lr,
+            &ur,
+            net_cfg.voxel.grid.len(),
+            cfg.tau,
+            cfg.uncertainty_weighted,
+            &cfg.class_weights,
+        );
         Batch {
             voxels,
             geometry,
@@ -968,6 +1052,41 @@ mod tests {
         assert!(!plateaued(&falling, 100, false));
         assert!(!plateaued(&flat[..3], 100, false), "too few validations");
         assert!(plateaued(&falling, 100, true), "an early stop is a plateau");
+    }
+
+    /// Hand-computed: counts 100, 400, 25, 0 (rest 0) have median 100 among the present
+    /// classes; power 1/2 gives 1, 1/2, 2 (clamped to [0.25, 4]); the absent class gets 1.
+    /// Scaled to a mean of 1 over the labelled cells: (100 + 200 + 50) / 525 = 2/3, so
+    /// 1.5, 0.75, 3.
+    #[test]
+    fn class_weights_follow_the_inverse_frequency_and_keep_the_loss_scale() {
+        let mut counts = [0u64; Class::COUNT];
+        counts[..3].copy_from_slice(&[100, 400, 25]);
+        let w = inverse_frequency_weights(&counts, 0.5);
+        assert_eq!(&w[..4], &[1.0, 0.5, 2.0, 1.0]);
+        assert_eq!(inverse_frequency_weights(&counts, 3.0)[2], 4.0, "clamped");
+        let mut labels = vec![0u8; 100];
+        labels.extend([1u8; 400]);
+        labels.extend([2u8; 25]);
+        labels.extend([UNKNOWN_LABEL; 50]);
+        assert_eq!(&label_counts([labels.as_slice()])[..3], &[100, 400, 25]);
+        let sample = TrainSample {
+            scan: ScanInput::default(),
+            uncertainty: vec![0.0; labels.len()],
+            labels,
+        };
+        let cfg = TrainConfig::paper(8).with_class_weights(std::slice::from_ref(&sample), 0.5);
+        for (got, want) in cfg.class_weights[..3].iter().zip([1.5f32, 0.75, 3.0]) {
+            assert!((got - want).abs() < 1e-6, "{:?}", cfg.class_weights);
+        }
+        let unit = TrainConfig::paper(8).with_class_weights(&[sample], 0.0);
+        assert_eq!(unit.class_weights, [1.0; Class::COUNT], "power 0 is the paper's loss");
+        let (t, n) = loss_targets(&[&[2, UNKNOWN_LABEL]], &[&[0.5, 0.0]], 2, 0.5, true, &cfg.class_weights);
+        assert_eq!(n, 1);
+        assert!(
+            (t[2 * 2] - 0.5 * 3.0).abs() < 1e-6,
+            "Eq. 5's 1 / (1 + u / tau) times the class's weight"
+        );
     }
 
     #[test]

@@ -61,17 +61,18 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
             .collect::<Vec<_>>()
             .join(", ")
     );
-    let results = methods::train_and_predict(&p, out, &runs, steps, opt.batch(), seeds)?;
+    let results = methods::train_and_predict(&p, out, &runs, steps, opt.batch(), opt.class_weights(), seeds)?;
     let get = |v: Variant, w: bool| &results[runs.iter().position(|&r| r == (v, w)).expect("run")];
     let mark = |b: bool| if b { "yes" } else { "no" };
     let mut md = format!("# Ablations on `{}`\n\n", scenario.name);
     md.push_str(&format!(
-        "{} training frames ({}), up to {steps} steps of {}, {} per network, `{}` segmenter; \
+        "{} training frames ({}), up to {steps} steps of {} ({}), {} per network, `{}` segmenter; \
          {} evaluation frames. Figures in %, mean ± std over seeds; exact = the exact world truth on the \
          observed cells.\n\n",
         p.train_frames.len(),
         table::every_nth_frame(opt.train_stride()),
         opt.batch(),
+        table::fusion_loss(opt.class_weights()),
         table::count(seeds, "seed"),
         opt.segmenter,
         p.eval_frames.len()

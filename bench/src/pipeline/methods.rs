@@ -136,6 +136,7 @@ pub fn train_and_predict(
     methods: &[(Variant, bool)],
     steps: usize,
     batch: usize,
+    class_weights: f32,
     seeds: usize,
 ) -> Result<Vec<MethodResult>> {
     let jobs: Vec<(Variant, bool, u64)> = methods
@@ -154,6 +155,7 @@ pub fn train_and_predict(
             uncertainty_weighted: weighted,
             steps: Some(steps),
             batch: Some(batch),
+            class_weights: Some(class_weights),
             seed,
             crop: p.crop,
         };

@@ -203,6 +203,7 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
         &[(Variant::Ufo, true), (Variant::LidarOnly, true)],
         steps,
         opt.batch(),
+        opt.class_weights(),
         seeds,
     )?;
     stages.push(StageTime {
@@ -230,13 +231,14 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     };
     report.push_str(&format!(
         "{source}; pseudo-labels from the `{}` segmenter; {} training frames \
-         ({}; {} more held out for validation), up to {steps} steps of {} frames per network, {} per \
+         ({}; {} more held out for validation), up to {steps} steps of {} frames per network ({}), {} per \
          method; {} evaluation frames ({}) of the {eval_world} evaluation sequences.\n\n",
         opt.segmenter,
         p.train_frames.len(),
         table::every_nth_frame(opt.train_stride()),
         p.validation_frames.len(),
         opt.batch(),
+        table::fusion_loss(opt.class_weights()),
         table::count(seeds, "seed"),
         p.eval_frames.len(),
         table::every_nth_frame(opt.eval_stride()),

@@ -243,10 +243,7 @@ impl ImageSegmenter {
             SegmenterKind::Exact => ImageSegmenter::Oracle(Segmenter::Exact),
             SegmenterKind::Oracle => ImageSegmenter::Oracle(Segmenter::NoisyOracle { noise, seed: 1 }),
             SegmenterKind::Network => {
-                let cfg = SegTrainConfig {
-                    steps: seg_steps,
-                    ..SegTrainConfig::lean()
-                };
+                let cfg = SegTrainConfig::lean().with_steps(seg_steps);
                 let (seg, report) = train_network(recordings, out, cfg)?;
                 println!(
                     "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {}% (accuracy {}%), \

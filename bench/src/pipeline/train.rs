@@ -50,6 +50,10 @@ pub struct TrainOptions {
     /// Frames per step (default: [`ufo::train::FAST_BATCH`]; the paper preset without
     /// `steps`: the paper's 8).
     pub batch: Option<usize>,
+    /// The exponent of the class weights ([`TrainConfig::with_class_weights`]; 0: the paper's
+    /// unweighted classes). Default: [`ufo::train::FAST_CLASS_WEIGHTS`]; the paper preset
+    /// with neither steps nor batch: 0.
+    pub class_weights: Option<f32>,
     pub seed: u64,
     /// The pseudo-labels' height crop (the network voxelises with the same).
     pub crop: HeightCrop,
@@ -76,6 +80,15 @@ pub fn train_config(preset: PipelinePreset, frames: usize, opt: &TrainOptions) -
     cfg
 }
 
+/// The class weights' exponent of a training: the option, else the quick protocol's, else for
+/// the paper's configuration (the paper preset with neither steps nor batch) none.
+pub fn class_weight_power(preset: PipelinePreset, opt: &TrainOptions) -> f32 {
+    opt.class_weights.unwrap_or(match (preset, opt.steps, opt.batch) {
+        (PipelinePreset::Paper, None, None) => 0.0,
+        _ => ufo::train::FAST_CLASS_WEIGHTS,
+    })
+}
+
 /// Trains on `frames`, validating on `validation` (held-out frames of the training sequences),
 /// and writes `model.safetensors`, `config.json`, `train.json`, `loss.png` and `checkpoint/`
 /// (resumable) into `out`.
@@ -90,8 +103,9 @@ pub fn train_on(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let preset = preset_of(grid)?;
     let net = NetConfig::preset(preset, seg.feature_channels(), opt.variant).with_crop(opt.crop);
-    let cfg = train_config(preset, frames.len(), opt);
     let samples: Vec<TrainSample> = frames.iter().map(|f| f.sample.clone()).collect();
+    let cfg = train_config(preset, frames.len(), opt);
+    let cfg = cfg.with_class_weights(&samples, class_weight_power(preset, opt));
     let held_out: Vec<TrainSample> = validation.iter().map(|f| f.sample.clone()).collect();
     let label = format!(
         "{}{} seed {}",
@@ -240,6 +254,7 @@ mod tests {
             uncertainty_weighted: true,
             steps,
             batch,
+            class_weights: None,
             seed: 7,
             crop: HeightCrop::Terrain,
         }
@@ -268,5 +283,22 @@ mod tests {
             }
         );
         assert_eq!((cfg.batch, cfg.steps), (8, 300));
+        // Class weights: the quick protocol's unless given, none for the paper's configuration.
+        let power = |preset, steps, weights| {
+            class_weight_power(
+                preset,
+                &TrainOptions {
+                    class_weights: weights,
+                    ..options(steps, None)
+                },
+            )
+        };
+        assert_eq!(power(PipelinePreset::Ci, None, None), ufo::train::FAST_CLASS_WEIGHTS);
+        assert_eq!(
+            power(PipelinePreset::Paper, Some(50), None),
+            ufo::train::FAST_CLASS_WEIGHTS
+        );
+        assert_eq!(power(PipelinePreset::Paper, None, None), 0.0);
+        assert_eq!(power(PipelinePreset::Ci, None, Some(0.25)), 0.25);
     }
 }

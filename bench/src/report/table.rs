@@ -145,6 +145,16 @@ pub fn comparison(a: &MethodResult, b: &MethodResult) -> String {
     s
 }
 
+/// The loss of the fusion networks in a report's header: "Eq. 5" (the paper's) or "Eq. 5 with
+/// class weights (median / frequency)^0.5".
+pub fn fusion_loss(class_weights: f32) -> String {
+    if class_weights == 0.0 {
+        "the loss of Eq. 5".into()
+    } else {
+        format!("the loss of Eq. 5 with class weights (median / frequency)^{class_weights}")
+    }
+}
+
 /// "every frame", "every 2nd frame", "every 3rd frame", "every 12th frame".
 pub fn every_nth_frame(n: usize) -> String {
     let suffix = match (n % 10, n % 100) {

@@ -8,7 +8,7 @@
 //! classes count more, [`class_weights`]), takes the loss at half the input resolution and
 //! follows a warm-up and cosine learning-rate schedule; logits are upsampled bilinearly to the
 //! image before the argmax. Measured on the default scenario (400 training images of 320 x 200,
-//! 300 steps, about 65 s on 2 cores; images with sun shadows, per-sequence exposure, sensor
+//! 600 steps, about 140 s on 2 cores; images with sun shadows, per-sequence exposure, sensor
 //! noise and materials whose colours overlap): see `SegTrainConfig::lean` and the README.
 //!
 //! # Shapes
@@ -21,7 +21,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use sim::{Class, UNKNOWN_LABEL};
 
-use crate::train::Schedule;
+use crate::train::{Schedule, inverse_frequency_weights, label_counts};
 
 pub use crate::nn::engine::layers::ConvBnRelu;
 
@@ -111,8 +111,13 @@ pub struct SegTrainConfig {
 }
 
 impl SegTrainConfig {
-    /// The lean configuration: 320 x 200 input, 300 steps of 4 images, Adam 2e-3 with 5%
+    /// The lean configuration: 320 x 200 input, 600 steps of 4 images, Adam 2e-3 with 5%
     /// warm-up and a cosine to 2%, class weights (median / frequency)^0.25.
+    ///
+    /// 600 steps rather than 300: on the default scenario, seed 42, held-out mIoU 55.7 against
+    /// 50.4 (static 39 against 20, rubble 36 against 19, dirt 74 against 68 IoU), for twice the
+    /// training time (632 against 271 s in a slow sitting, 2026-12-18; about 140 against 70 s
+    /// in a normal one).
     ///
     /// Chosen on the default scenario's recordings (held-out mIoU on the unseen world, mean of
     /// training seeds 42 and 43): the configuration before (160 x 100 input, one stride-2
@@ -125,15 +130,32 @@ impl SegTrainConfig {
         SegTrainConfig {
             width: 320,
             height: 200,
-            steps: 300,
+            steps: 600,
             batch: 4,
             learning_rate: 2e-3,
             schedule: Schedule::WarmupCosine {
-                warmup_steps: 15,
+                warmup_steps: 30,
                 final_fraction: 0.02,
             },
             class_weight_power: 0.25,
             seed: 42,
+        }
+        .with_steps(600)
+    }
+
+    /// The same with `steps` steps, the warm-up kept at 5% of them.
+    pub fn with_steps(self, steps: usize) -> SegTrainConfig {
+        let final_fraction = match self.schedule {
+            Schedule::WarmupCosine { final_fraction, .. } => final_fraction,
+            Schedule::Constant => 1.0,
+        };
+        SegTrainConfig {
+            steps,
+            schedule: Schedule::WarmupCosine {
+                warmup_steps: (steps / 20).max(1),
+                final_fraction,
+            },
+            ..self
         }
     }
 }
@@ -179,29 +201,12 @@ fn input_tensor(samples: &[&SegSample], w: usize, h: usize, device: &Device) -> 
     Tensor::from_data(TensorData::new(data, [samples.len(), 3, h, w]), device)
 }
 
-/// Per-class loss weights from the training labels: (median frequency / frequency)^`power`,
-/// clamped to [0.25, 4] (classes absent from the training set get 1). Rare classes such as
-/// puddles and people would otherwise barely move the loss, and mIoU weighs them as much as
-/// grass; weighed too much, they are predicted where they are not (rubble on dirt).
+/// Per-class loss weights from the training labels: (median frequency / frequency)^`power`
+/// ([`inverse_frequency_weights`]: clamped to [0.25, 4], classes absent from the training set
+/// get 1). Rare classes such as puddles and people would otherwise barely move the loss;
+/// weighed too much, they are predicted where they are not (rubble on dirt).
 pub fn class_weights(samples: &[SegSample], power: f32) -> [f32; Class::COUNT] {
-    let mut counts = [0u64; Class::COUNT];
-    for s in samples {
-        for &l in &s.label {
-            if (l as usize) < Class::COUNT {
-                counts[l as usize] += 1;
-            }
-        }
-    }
-    let mut present: Vec<u64> = counts.iter().copied().filter(|&c| c > 0).collect();
-    present.sort_unstable();
-    let median = present.get(present.len() / 2).copied().unwrap_or(1) as f32;
-    counts.map(|c| {
-        if c == 0 {
-            1.0
-        } else {
-            (median / c as f32).powf(power).clamp(0.25, 4.0)
-        }
-    })
+    inverse_frequency_weights(&label_counts(samples.iter().map(|s| s.label.as_slice())), power)
 }
 
 /// Mirrors an image sample left-right.
