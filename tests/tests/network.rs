@@ -11,6 +11,7 @@ use sim::UNKNOWN_LABEL;
 use sim::scenario::spec::PipelinePreset;
 use ufo::nn::fusion::{FusionNet, Geometry, NetConfig, Variant};
 use ufo::nn::sparse::{ActiveSet, Coord, Rulebook, sparse_conv, sparse_conv_composed};
+use ufo::nn::{seeded, with_seeded_rng};
 use ufo::train::{TrainConfig, TrainSample, cell_accuracy, load_weights, prepare, save_weights, train};
 use ufo::voxel::{Augment, FeatureMap, ScanInput, voxelise};
 
@@ -60,19 +61,20 @@ fn compare_with_dense(strided: bool) {
         (set.clone(), Rulebook::submanifold(&set), 27, 3, 1, 1)
     };
     let rules = Arc::new(rules);
-    let feats: Vec<f32> = Tensor::<1>::random([set.len() * c_in], Distribution::Normal(0.0, 1.0), &device)
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 data");
-    let w: Vec<f32> = Tensor::<1>::random([k * c_in * c_out], Distribution::Normal(0.0, 0.5), &device)
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 data");
+    // Drawn under the generator's lock: a network built on another test's thread meanwhile
+    // would take numbers from its stream (`ufo::nn::seeded`).
+    let normal = |n: usize, std: f64| -> Vec<f32> {
+        with_seeded_rng(&device, (n as u64) << 8 | (std * 16.0) as u64, || {
+            Tensor::<1>::random([n], Distribution::Normal(0.0, std), &device)
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("f32 data")
+        })
+    };
+    let feats = normal(set.len() * c_in, 1.0);
+    let w = normal(k * c_in * c_out, 0.5);
     let no = out_set.len();
-    let r: Vec<f32> = Tensor::<1>::random([no * c_out], Distribution::Normal(0.0, 1.0), &device)
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("f32 data");
+    let r = normal(no * c_out, 1.0);
 
     // Sparse.
     let x = Tensor::<2>::from_data(TensorData::new(feats.clone(), [set.len(), c_in]), &device).require_grad();
@@ -277,6 +279,14 @@ fn synthetic_sample(cfg: &NetConfig, frame: usize) -> TrainSample {
     }
 }
 
+/// A fresh network built under the generator's lock (`ufo::nn::seeded`): the tests of this
+/// file run on parallel threads, and a network built without it would draw from the stream of
+/// one being built for a determinism test.
+fn built(net: &NetConfig) -> FusionNet {
+    let device = Device::flex();
+    seeded(&device, 0, || FusionNet::new(net, &device))
+}
+
 fn ci_net(variant: Variant) -> NetConfig {
     NetConfig::preset(PipelinePreset::Ci, 10, variant)
 }
@@ -353,7 +363,7 @@ fn the_network_overfits_four_frames_and_checkpoints_round_trip() {
     std::fs::create_dir_all(&dir).expect("test folder");
     let path = dir.join("model.safetensors");
     save_weights(&model, &path).expect("save");
-    let loaded = load_weights(FusionNet::new(&net, &Device::flex()), &path).expect("load");
+    let loaded = load_weights(built(&net), &path).expect("load");
     let (v, g, _, _) = prepare(&net, &samples, &[(1, Augment::default())]);
     let a: Vec<f32> = model.forward(&v, &g).into_data().try_to_vec::<f32>().expect("f32 data");
     let b: Vec<f32> = loaded
@@ -430,7 +440,7 @@ fn training_resumes_after_a_kill() {
     );
     // Weights of another variant do not load into this one.
     let weights = dir.join("model.safetensors");
-    let ufo = FusionNet::new(&ci_net(Variant::Ufo), &Device::flex());
+    let ufo = built(&ci_net(Variant::Ufo));
     assert!(load_weights(ufo, &weights).is_err(), "LiDAR-only weights into UFO");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -451,7 +461,7 @@ fn every_variant_runs_forward_with_the_right_shape() {
     for variant in Variant::ALL {
         let net = ci_net(variant);
         let samples = vec![synthetic_sample(&net, 0)];
-        let model = FusionNet::new(&net, &Device::flex());
+        let model = built(&net);
         let (v, g, _, _) = prepare(&net, &samples, &[(0, Augment::default())]);
         assert_eq!(model.forward(&v, &g).dims(), [1, 10, 128, 128], "{variant:?}");
         let _ = Geometry::new(&v, &net.voxel);

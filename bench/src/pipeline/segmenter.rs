@@ -122,7 +122,9 @@ impl ImageSegmenter {
                     ..SegTrainConfig::lean()
                 };
                 let model = ufo::train::load_weights(
-                    SegNet::new(&burn::prelude::Device::flex()),
+                    ufo::nn::seeded(&burn::prelude::Device::flex(), 0, || {
+                        SegNet::new(&burn::prelude::Device::flex())
+                    }),
                     &dir.join("segnet.safetensors"),
                 )?;
                 ImageSegmenter::Network(Box::new(model), cfg)

@@ -239,7 +239,8 @@ pub fn load_model(dir: &Path) -> Result<FusionNet> {
     let net: NetConfig = serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     net.check().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     Ok(ufo::train::load_weights(
-        FusionNet::new(&net, &Device::flex()),
+        // Built under the generator's lock: a sweep's cells may train beside this.
+        ufo::nn::seeded(&Device::flex(), 0, || FusionNet::new(&net, &Device::flex())),
         &dir.join("model.safetensors"),
     )?)
 }

@@ -26,12 +26,22 @@ pub fn seeded<M: Module>(device: &Device, seed: u64, build: impl FnOnce() -> M) 
             drop(param.val());
         }
     }
+    with_seeded_rng(device, seed, || {
+        let model = build();
+        model.visit(&mut Draw);
+        model
+    })
+}
+
+/// Runs `f` with the device's generator seeded by `seed`, under the lock of [`seeded`]: for
+/// anything else that draws from burn's generator (`Tensor::random`, a network built to load
+/// weights into), which would otherwise take numbers from the stream of a network being built
+/// on another thread.
+pub fn with_seeded_rng<T>(device: &Device, seed: u64, f: impl FnOnce() -> T) -> T {
     static DEVICE_RNG: Mutex<()> = Mutex::new(());
     let _lock = DEVICE_RNG.lock().unwrap_or_else(|e| e.into_inner());
     device.seed(seed);
-    let model = build();
-    model.visit(&mut Draw);
-    model
+    f()
 }
 
 #[cfg(test)]
