@@ -15,6 +15,7 @@ use bench::{inspect, sweep};
 use clap::{Parser, Subcommand};
 use sim::Scenario;
 use sim::scenario::spec::PipelinePreset;
+use ufo::nn::seg2d::SegTrainConfig;
 
 /// Benchmark harness for off-road semantic terrain mapping (UFO): procedural worlds, sensors
 /// with exact labels, pseudo-labels, fusion network, scores against pseudo and exact truth.
@@ -114,6 +115,10 @@ enum Command {
         /// Training steps of the segmentation network.
         #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().seg_steps)]
         seg_steps: usize,
+        /// Seed of the segmentation network's initial weights and image order (`run` uses the
+        /// default): train with several to see its spread.
+        #[arg(long, default_value_t = SegTrainConfig::lean().seed)]
+        seg_seed: u64,
         /// Noise of the oracle, in [0, 1].
         #[arg(long, value_parser = unit_interval, default_value_t = RunOptions::default().noise)]
         noise: f32,
@@ -424,9 +429,10 @@ fn dispatch(command: Command) -> Result<()> {
             segmenter,
             noise,
             seg_steps,
+            seg_seed,
             height_crop,
         } => {
-            let seg = ImageSegmenter::build(segmenter, noise, seg_steps, &recordings, &out)?;
+            let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, &recordings, &out)?;
             let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into())?;
             console::print_audit(&results, &out);
         }

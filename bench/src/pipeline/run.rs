@@ -9,6 +9,7 @@ use serde::Serialize;
 use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
+use ufo::nn::seg2d::SegTrainConfig;
 
 use crate::options::{RunOptions, Split};
 use crate::pipeline::methods::{self, MethodResult};
@@ -123,7 +124,14 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
 
     eprintln!("[2/5] segmentation and pseudo-labels");
     let pseudo_dir = out.join("pseudo");
-    let seg = ImageSegmenter::build(opt.segmenter, opt.noise, opt.seg_steps, source, &pseudo_dir)?;
+    let seg = ImageSegmenter::build(
+        opt.segmenter,
+        opt.noise,
+        opt.seg_steps,
+        SegTrainConfig::lean().seed,
+        source,
+        &pseudo_dir,
+    )?;
     let crop = scenario.spec.pipeline.height_crop;
     let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop)?;
     if recordings.is_some() {

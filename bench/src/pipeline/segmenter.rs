@@ -237,15 +237,26 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
 }
 
 impl ImageSegmenter {
-    /// The segmenter a run asks for; the network is trained here on the `train_*` recordings
-    /// under `recordings` (its report goes to `out/segmentation.json`).
-    pub fn build(kind: SegmenterKind, noise: f32, seg_steps: usize, recordings: &Path, out: &Path) -> Result<Self> {
+    /// The segmenter a run asks for; the network is trained here (`seg_steps` steps from the
+    /// seed `seg_seed`) on the `train_*` recordings under `recordings` (its report goes to
+    /// `out/segmentation.json`).
+    pub fn build(
+        kind: SegmenterKind,
+        noise: f32,
+        seg_steps: usize,
+        seg_seed: u64,
+        recordings: &Path,
+        out: &Path,
+    ) -> Result<Self> {
         anyhow::ensure!((0.0..=1.0).contains(&noise), "noise {noise}: must be in [0, 1]");
         Ok(match kind {
             SegmenterKind::Exact => ImageSegmenter::Oracle(Segmenter::Exact),
             SegmenterKind::Oracle => ImageSegmenter::Oracle(Segmenter::NoisyOracle { noise, seed: 1 }),
             SegmenterKind::Network => {
-                let cfg = SegTrainConfig::lean().with_steps(seg_steps);
+                let cfg = SegTrainConfig {
+                    seed: seg_seed,
+                    ..SegTrainConfig::lean().with_steps(seg_steps)
+                };
                 let (seg, report) = train_network(recordings, out, cfg)?;
                 println!(
                     "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {}% (accuracy {}%), \

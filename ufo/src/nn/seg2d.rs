@@ -117,7 +117,8 @@ impl SegTrainConfig {
     /// 600 steps rather than 300: on the default scenario, seed 42, held-out mIoU 55.7 against
     /// 50.4 (static 39 against 20, rubble 36 against 19, dirt 74 against 68 IoU), for twice the
     /// training time (632 against 271 s in a slow sitting, 2026-12-18; about 140 against 70 s
-    /// in a normal one).
+    /// in a normal one). Over seeds 42-45 (`ufo-bench pseudo-label --seg-seed`, a Zen 3 EPYC,
+    /// 124-130 s each): 55.5 ± 1.1 (55.4, 56.8, 54.2, 55.4).
     ///
     /// Chosen on the default scenario's recordings (held-out mIoU on the unseen world, mean of
     /// training seeds 42 and 43): the configuration before (160 x 100 input, one stride-2

@@ -1,5 +1,6 @@
 //! Dense 2D convolution kernels on padded NCHW activations ([`Plane`]): forward, input
-//! gradient and weight gradient, with an AVX-512 path and a portable one.
+//! gradient and weight gradient, with an AVX-512 path, an AVX2 + FMA path (CPUs without
+//! AVX-512, such as AMD's before Zen 4) and a portable one; [`isa`] picks one at run time.
 //!
 //! Written by hand because no Rust crate convolves at these shapes near the CPU's peak (burn's
 //! flex runs the lean 2D U-Net at about 39 GFLOP/s; the `gemm` crate on im2col patches reached
@@ -16,7 +17,10 @@
 //! the flipped kernel; that of a stride-2 convolution splits into four parity classes.
 //!
 //! Sums run in a fixed order whatever the thread count: results are bit-identical on 1 and 2
-//! threads (per-channel moments and weight gradients are merged in item order).
+//! threads (per-channel moments and weight gradients are merged in item order). The AVX2 tile
+//! sums each output pixel in the same order, with the same fused multiply-adds, as the
+//! AVX-512 one, so forward values agree bit for bit between the two; horizontal sums (the
+//! moments, the weight gradients) run over 8 lanes instead of 16 and differ in rounding.
 #![allow(unsafe_code)]
 
 use rayon::prelude::*;
@@ -164,21 +168,65 @@ struct Out(*mut f32);
 unsafe impl Send for Out {}
 unsafe impl Sync for Out {}
 
-/// True when the AVX-512 kernels run: the CPU has AVX-512F and `UFO_ENGINE_PORTABLE` is unset.
-pub fn uses_avx512() -> bool {
-    use std::sync::OnceLock;
-    static ON: OnceLock<bool> = OnceLock::new();
-    *ON.get_or_init(|| {
-        let wanted = std::env::var_os("UFO_ENGINE_PORTABLE").is_none();
+/// The instruction set the engine's kernels (dense here, sparse in `nn::sparse_kernel`) run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// 16-lane vectors, 32 registers, masked loads and stores.
+    Avx512,
+    /// 8-lane vectors with fused multiply-add, 16 registers.
+    Avx2,
+    /// Plain loops, any CPU: the reference.
+    Portable,
+}
+
+impl Isa {
+    /// Every instruction set this CPU runs, fastest first, the portable one last.
+    pub fn supported() -> Vec<Isa> {
+        let mut all = Vec::new();
         #[cfg(target_arch = "x86_64")]
         {
-            wanted && std::is_x86_feature_detected!("avx512f")
+            if std::is_x86_feature_detected!("avx512f") {
+                all.push(Isa::Avx512);
+            }
+            if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                all.push(Isa::Avx2);
+            }
         }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            let _ = wanted;
-            false
-        }
+        all.push(Isa::Portable);
+        all
+    }
+}
+
+/// The kernels that run: the fastest this CPU has, unless the environment says otherwise:
+/// `UFO_ENGINE_ISA=avx2` or `portable` caps the choice (an unknown value is ignored, with a
+/// warning), and `UFO_ENGINE_PORTABLE` (any value) forces the portable loops.
+pub fn isa() -> Isa {
+    use std::sync::OnceLock;
+    static ON: OnceLock<Isa> = OnceLock::new();
+    *ON.get_or_init(|| {
+        let supported = Isa::supported();
+        let cap = if std::env::var_os("UFO_ENGINE_PORTABLE").is_some() {
+            Isa::Portable
+        } else {
+            match std::env::var("UFO_ENGINE_ISA").as_deref() {
+                Err(_) | Ok("") | Ok("avx512") => Isa::Avx512,
+                Ok("avx2") => Isa::Avx2,
+                Ok("portable") => Isa::Portable,
+                Ok(other) => {
+                    eprintln!("warning: UFO_ENGINE_ISA={other:?} is not avx512, avx2 or portable; ignored");
+                    Isa::Avx512
+                }
+            }
+        };
+        let rank = |i: Isa| match i {
+            Isa::Avx512 => 0,
+            Isa::Avx2 => 1,
+            Isa::Portable => 2,
+        };
+        supported
+            .into_iter()
+            .find(|&i| rank(i) >= rank(cap))
+            .unwrap_or(Isa::Portable)
     })
 }
 
@@ -205,6 +253,12 @@ impl Pass<'_> {
     /// Runs the pass into `out` (geometry `og`, border left untouched); with `stats`, returns
     /// the moments of each output channel's values after the epilogue.
     pub fn run(&self, out: &mut [f32], og: Plane, epi: &Epilogue, stats: bool) -> Option<Vec<Moments>> {
+        self.run_on(isa(), out, og, epi, stats)
+    }
+
+    /// [`Pass::run`] on the kernels of `isa` (one of [`Isa::supported`]).
+    pub fn run_on(&self, isa: Isa, out: &mut [f32], og: Plane, epi: &Epilogue, stats: bool) -> Option<Vec<Moments>> {
+        assert!(Isa::supported().contains(&isa), "{isa:?} kernels on a CPU without them");
         self.check(og);
         assert_eq!(out.len(), og.len(), "output size");
         if let Some(s) = epi.scale {
@@ -214,7 +268,6 @@ impl Pass<'_> {
             assert_eq!(s.len(), og.channels);
         }
         let ptr = Out(out.as_mut_ptr());
-        let avx = uses_avx512();
         let items: Vec<(usize, usize)> = (0..og.batch)
             .flat_map(|b| (0..og.height).map(move |r| (b, r)))
             .collect();
@@ -227,15 +280,16 @@ impl Pass<'_> {
                 } else {
                     Vec::new()
                 };
-                // SAFETY: item (b, r) writes only row r of the planes of image b of `out`.
+                // SAFETY: item (b, r) writes only row r of the planes of image b of `out`; the
+                // CPU has the instructions of `isa` (asserted).
                 unsafe {
-                    #[cfg(target_arch = "x86_64")]
-                    if avx {
-                        avx512::row(self, b, r, p.0, og, epi, &mut m);
-                        return m;
+                    match isa {
+                        #[cfg(target_arch = "x86_64")]
+                        Isa::Avx512 => avx512::row(self, b, r, p.0, og, epi, &mut m),
+                        #[cfg(target_arch = "x86_64")]
+                        Isa::Avx2 => avx2::row(self, b, r, p.0, og, epi, &mut m),
+                        _ => portable_row(self, b, r, p.0, og, epi, &mut m),
                     }
-                    let _ = avx;
-                    portable_row(self, b, r, p.0, og, epi, &mut m);
                 }
                 m
             })
@@ -254,6 +308,12 @@ impl Pass<'_> {
     /// The weight gradient: `dW[t][co][ci] = sum over images and output pixels of
     /// dout[co](r, x) * source[ci][r * row_step + tap.row][tap.col + x]`, `dout` in `dg`.
     pub fn weight_grad(&self, dout: &[f32], dg: Plane) -> Vec<f32> {
+        self.weight_grad_on(isa(), dout, dg)
+    }
+
+    /// [`Pass::weight_grad`] on the kernels of `isa` (one of [`Isa::supported`]).
+    pub fn weight_grad_on(&self, isa: Isa, dout: &[f32], dg: Plane) -> Vec<f32> {
+        assert!(Isa::supported().contains(&isa), "{isa:?} kernels on a CPU without them");
         let (sg, taps) = (self.src_plane, self.taps);
         assert_eq!(self.src.len(), sg.len(), "source size");
         assert_eq!(dout.len(), dg.len(), "output gradient size");
@@ -268,20 +328,20 @@ impl Pass<'_> {
         let items: Vec<(usize, usize)> = (0..dg.batch)
             .flat_map(|b| (0..dg.height.div_ceil(band)).map(move |k| (b, k * band)))
             .collect();
-        let avx = uses_avx512();
         let partial: Vec<Vec<f32>> = items
             .par_iter()
             .map(|&(b, r0)| {
                 let rows = r0..(r0 + band).min(dg.height);
                 let mut g = vec![0.0f32; taps.len() * c_out * c_in];
-                #[cfg(target_arch = "x86_64")]
-                if avx {
-                    // SAFETY: the slices hold the rows read (sizes and taps asserted above).
-                    unsafe { avx512::weight_grad_band(self, dout, dg, b, rows, &mut g) };
-                    return g;
+                // SAFETY: the slices hold the rows read (sizes and taps asserted above); the
+                // CPU has the instructions of `isa` (asserted).
+                match isa {
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx512 => unsafe { avx512::weight_grad_band(self, dout, dg, b, rows, &mut g) },
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx2 => unsafe { avx2::weight_grad_band(self, dout, dg, b, rows, &mut g) },
+                    _ => portable_weight_grad_band(self, dout, dg, b, rows, &mut g),
                 }
-                let _ = avx;
-                portable_weight_grad_band(self, dout, dg, b, rows, &mut g);
                 g
             })
             .collect();
@@ -703,6 +763,320 @@ mod avx512 {
     }
 }
 
+/// The AVX2 + FMA kernels: the AVX-512 ones' structure on 8-lane vectors and 16 registers
+/// (a forward tile of [`CB`] channels x 2 vectors, 12 accumulators; a weight-gradient tile of 2
+/// output x 6 input channels). Partial vectors load and store through lane masks. Written out
+/// beside the AVX-512 module rather than generic over a vector type: the intrinsics, the mask
+/// types and the tile shapes all differ, and a trait over them would have to inline across
+/// `target_feature` boundaries in the hot loops.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::needless_range_loop)] // index loops over register arrays unroll to straight-line FMAs
+pub(crate) mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::*;
+
+    /// f32 lanes of an AVX2 vector.
+    pub(crate) const L: usize = 8;
+    /// Vectors of a forward tile along a row (16 pixels).
+    const NV: usize = 2;
+
+    /// The first `valid` lanes of an 8-lane vector (all of them from 8 on), as a load/store mask.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) fn lanes(valid: usize) -> __m256i {
+        _mm256_cmpgt_epi32(
+            _mm256_set1_epi32(valid.min(L) as i32),
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+        )
+    }
+
+    /// The sum of the 8 lanes.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub(crate) fn hsum(v: __m256) -> f32 {
+        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+        let odd = _mm_movehdup_ps(s);
+        let pairs = _mm_add_ps(s, odd);
+        _mm_cvtss_f32(_mm_add_ss(pairs, _mm_movehl_ps(odd, pairs)))
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile<const N: usize, const MASKED: bool, const T: usize>(
+        srcs: &[*const f32; MAX_TAPS],
+        masks: &[__m256i; MAX_TAPS],
+        cstride: usize,
+        c_in: usize,
+        w: *const f32,
+    ) -> [[__m256; N]; CB] {
+        let srcs: [*const f32; T] = std::array::from_fn(|t| srcs[t]);
+        let mut acc = [[_mm256_setzero_ps(); N]; CB];
+        unsafe {
+            let mut wt = w;
+            for ci in 0..c_in {
+                let off = ci * cstride;
+                for t in 0..T {
+                    let p = srcs[t].add(off);
+                    let mut xv = [_mm256_setzero_ps(); N];
+                    for v in 0..N {
+                        xv[v] = if MASKED && v + 1 == N {
+                            _mm256_maskload_ps(p.add(L * v), masks[t])
+                        } else {
+                            _mm256_loadu_ps(p.add(L * v))
+                        };
+                    }
+                    for j in 0..CB {
+                        let wj = _mm256_set1_ps(*wt.add(j));
+                        for v in 0..N {
+                            acc[j][v] = _mm256_fmadd_ps(xv[v], wj, acc[j][v]);
+                        }
+                    }
+                    wt = wt.add(CB);
+                }
+            }
+        }
+        acc
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn row(
+        pass: &Pass,
+        b: usize,
+        r: usize,
+        out: *mut f32,
+        og: Plane,
+        epi: &Epilogue,
+        m: &mut [Moments],
+    ) {
+        let sg = pass.src_plane;
+        let (cols, plane) = (sg.cols(), sg.plane_len());
+        let base = unsafe { pass.src.as_ptr().add(b * sg.channels * plane) };
+        let mut x0 = 0;
+        while x0 < og.width {
+            let nv = (og.width - x0).div_ceil(L).min(NV);
+            let last = og.width.min(x0 + nv * L) - (x0 + (nv - 1) * L);
+            let mut srcs = [std::ptr::null(); MAX_TAPS];
+            let mut masks = [lanes(L); MAX_TAPS];
+            let mut full = true;
+            for (t, tap) in pass.taps.iter().enumerate() {
+                let start = (r * pass.row_step + tap.row) * cols + tap.col + x0;
+                srcs[t] = unsafe { base.add(start) };
+                // Lanes of the last vector still inside the source row (the rest read zero).
+                let in_row = cols - (tap.col + x0 + (nv - 1) * L);
+                masks[t] = lanes(in_row);
+                full &= in_row >= L;
+            }
+            let src = Tile {
+                srcs: &srcs,
+                masks: &masks,
+                full,
+                ntaps: pass.taps.len(),
+                cstride: plane,
+                c_in: sg.channels,
+            };
+            for blk in 0..og.channels.div_ceil(CB) {
+                let w = pass.weights.block(blk).as_ptr();
+                let at = At { blk, b, r, x0, last };
+                unsafe {
+                    if nv == 2 {
+                        finish_tile::<2>(&src, w, at, out, og, epi, m);
+                    } else {
+                        finish_tile::<1>(&src, w, at, out, og, epi, m);
+                    }
+                }
+            }
+            x0 += nv * L;
+        }
+    }
+
+    /// The sources of a row's tile: one pointer and last-vector mask per tap.
+    struct Tile<'a> {
+        srcs: &'a [*const f32; MAX_TAPS],
+        masks: &'a [__m256i; MAX_TAPS],
+        /// No tap's last vector reads past its source row.
+        full: bool,
+        ntaps: usize,
+        cstride: usize,
+        c_in: usize,
+    }
+
+    /// Where a tile's values go: channel block, image, row, first pixel, lanes of the last vector.
+    #[derive(Clone, Copy)]
+    struct At {
+        blk: usize,
+        b: usize,
+        r: usize,
+        x0: usize,
+        last: usize,
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn finish_tile<const N: usize>(
+        src: &Tile,
+        w: *const f32,
+        at: At,
+        out: *mut f32,
+        og: Plane,
+        epi: &Epilogue,
+        m: &mut [Moments],
+    ) {
+        let (s, k, cs, ci) = (src.srcs, src.masks, src.cstride, src.c_in);
+        unsafe {
+            let acc = match (src.full, src.ntaps) {
+                (true, 9) => tile::<N, false, 9>(s, k, cs, ci, w),
+                (false, 9) => tile::<N, true, 9>(s, k, cs, ci, w),
+                (true, 4) => tile::<N, false, 4>(s, k, cs, ci, w),
+                (false, 4) => tile::<N, true, 4>(s, k, cs, ci, w),
+                (true, 2) => tile::<N, false, 2>(s, k, cs, ci, w),
+                (false, 2) => tile::<N, true, 2>(s, k, cs, ci, w),
+                (true, 1) => tile::<N, false, 1>(s, k, cs, ci, w),
+                (false, 1) => tile::<N, true, 1>(s, k, cs, ci, w),
+                (_, n) => unreachable!("{n} taps: passes have 1, 2, 4 or 9"),
+            };
+            let store_mask = lanes(at.last);
+            let keep = _mm256_castsi256_ps(store_mask);
+            for (j, row) in acc.iter().enumerate() {
+                let co = at.blk * CB + j;
+                if co >= og.channels {
+                    break;
+                }
+                let scale = _mm256_set1_ps(epi.scale.map_or(1.0, |s| s[co]));
+                let shift = _mm256_set1_ps(epi.shift.map_or(0.0, |s| s[co]));
+                let dst = out.add(og.at(at.b, co, at.r, at.x0));
+                let mut sum = 0.0f32;
+                let mut vals = [_mm256_setzero_ps(); N];
+                for (v, a) in row.iter().enumerate() {
+                    let mut y = _mm256_fmadd_ps(*a, scale, shift);
+                    if epi.relu {
+                        y = _mm256_max_ps(y, _mm256_setzero_ps());
+                    }
+                    if v + 1 == N {
+                        _mm256_maskstore_ps(dst.add(L * v), store_mask, y);
+                        y = _mm256_and_ps(y, keep);
+                    } else {
+                        _mm256_storeu_ps(dst.add(L * v), y);
+                    }
+                    vals[v] = y;
+                    sum += hsum(y);
+                }
+                if !m.is_empty() {
+                    let n = (N - 1) * L + at.last;
+                    let mean = sum / n as f32;
+                    let mv = _mm256_set1_ps(mean);
+                    let mut m2 = 0.0f32;
+                    for (v, y) in vals.iter().enumerate() {
+                        let mut d = _mm256_sub_ps(*y, mv);
+                        if v + 1 == N {
+                            d = _mm256_and_ps(d, keep);
+                        }
+                        m2 += hsum(_mm256_mul_ps(d, d));
+                    }
+                    m[co].merge(Moments {
+                        n: n as f64,
+                        mean: mean as f64,
+                        m2: m2 as f64,
+                    });
+                }
+            }
+        }
+    }
+
+    /// Weight gradient of one band of rows of image `b`, as the AVX-512 kernel computes it: a
+    /// tile of 2 output x 6 input channels of one tap (12 accumulators), rows in sub-bands of 4,
+    /// one horizontal sum per tap and tile at the end.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn weight_grad_band(
+        pass: &Pass,
+        dout: &[f32],
+        dg: Plane,
+        b: usize,
+        rows: std::ops::Range<usize>,
+        g: &mut [f32],
+    ) {
+        const CO: usize = 2;
+        const CI: usize = 6;
+        const SUB: usize = 4;
+        let sg = pass.src_plane;
+        let (cols, plane) = (sg.cols(), sg.plane_len());
+        let (c_out, c_in) = (dg.channels, sg.channels);
+        let ntaps = pass.taps.len();
+        let zeros = vec![0.0f32; dg.width.max(sg.cols()) + L];
+        let nvec = dg.width.div_ceil(L);
+        let tail = lanes(dg.width - (nvec - 1) * L);
+        let src_masks: Vec<__m256i> = pass
+            .taps
+            .iter()
+            .map(|tap| lanes(cols - (tap.col + (nvec - 1) * L)))
+            .collect();
+        let mut accs = vec![[[_mm256_setzero_ps(); CI]; CO]; ntaps];
+        for co0 in (0..c_out).step_by(CO) {
+            for ci0 in (0..c_in).step_by(CI) {
+                for a in accs.iter_mut() {
+                    *a = [[_mm256_setzero_ps(); CI]; CO];
+                }
+                let mut r0 = rows.start;
+                while r0 < rows.end {
+                    let r1 = (r0 + SUB).min(rows.end);
+                    for (t, tap) in pass.taps.iter().enumerate() {
+                        let mut acc = accs[t];
+                        for r in r0..r1 {
+                            let d: [*const f32; CO] = std::array::from_fn(|j| {
+                                if co0 + j < c_out {
+                                    unsafe { dout.as_ptr().add(dg.at(b, co0 + j, r, 0)) }
+                                } else {
+                                    zeros.as_ptr()
+                                }
+                            });
+                            let s: [*const f32; CI] = std::array::from_fn(|i| {
+                                if ci0 + i < c_in {
+                                    let off =
+                                        (b * c_in + ci0 + i) * plane + (r * pass.row_step + tap.row) * cols + tap.col;
+                                    unsafe { pass.src.as_ptr().add(off) }
+                                } else {
+                                    zeros.as_ptr()
+                                }
+                            });
+                            for v in 0..nvec {
+                                let masked = v + 1 == nvec;
+                                let dv: [__m256; CO] = std::array::from_fn(|j| unsafe {
+                                    if masked {
+                                        _mm256_maskload_ps(d[j].add(v * L), tail)
+                                    } else {
+                                        _mm256_loadu_ps(d[j].add(v * L))
+                                    }
+                                });
+                                for i in 0..CI {
+                                    let sv = unsafe {
+                                        if masked {
+                                            _mm256_maskload_ps(s[i].add(v * L), src_masks[t])
+                                        } else {
+                                            _mm256_loadu_ps(s[i].add(v * L))
+                                        }
+                                    };
+                                    for j in 0..CO {
+                                        acc[j][i] = _mm256_fmadd_ps(dv[j], sv, acc[j][i]);
+                                    }
+                                }
+                            }
+                        }
+                        accs[t] = acc;
+                    }
+                    r0 = r1;
+                }
+                for (t, acc) in accs.iter().enumerate() {
+                    for j in 0..CO.min(c_out - co0) {
+                        for i in 0..CI.min(c_in - ci0) {
+                            g[(t * c_out + co0 + j) * c_in + ci0 + i] += hsum(acc[j][i]);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// The taps of a `k` x `k` convolution with stride 1, dilation `d` and "same" padding
 /// `p = d * (k / 2)` on a source with border `pad >= p`, in kernel order.
 pub fn taps_stride1(k: usize, d: usize, pad: usize) -> (Vec<Tap>, Vec<(usize, usize)>) {
@@ -840,11 +1214,12 @@ pub fn input_grad_stride2(dout: &[f32], dg: Plane, w: &[f32], c_in: usize, dx: &
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::super::plane::{deinterleave, pad};
     use super::*;
 
-    fn data(n: usize, seed: u32) -> Vec<f32> {
+    /// Deterministic values in [-1, 1] (also the sparse kernels' test data).
+    pub(crate) fn data(n: usize, seed: u32) -> Vec<f32> {
         (0..n)
             .map(|i| {
                 let h = (i as u32)
@@ -894,7 +1269,17 @@ mod tests {
         }
     }
 
-    fn forward(x: &[f32], dims: [usize; 4], w: &[f32], c_out: usize, k: usize, s: usize, d: usize) -> Vec<f32> {
+    #[allow(clippy::too_many_arguments)] // the convolution's operands and the kernels to run it on
+    fn forward(
+        isa: Isa,
+        x: &[f32],
+        dims: [usize; 4],
+        w: &[f32],
+        c_out: usize,
+        k: usize,
+        s: usize,
+        d: usize,
+    ) -> Vec<f32> {
         let [b, c, h, wd] = dims;
         let xg = Plane::new(b, c, h, wd, d.max(1));
         let xp = pad(x, xg);
@@ -915,34 +1300,65 @@ mod tests {
             taps: &taps,
             weights: &packed,
         }
-        .run(&mut out, og, &Epilogue::default(), false);
+        .run_on(isa, &mut out, og, &Epilogue::default(), false);
         super::super::plane::unpad(&out, og)
     }
 
+    /// On every instruction set this CPU has.
     #[test]
     fn every_pass_equals_the_definition() {
-        // Widths around the 16-lane vectors and 64-pixel tiles, odd channel counts.
-        for &(c, co, h, w, k, s, d) in &[
-            (3, 5, 7, 9, 3, 1, 1),
-            (5, 7, 6, 70, 3, 1, 1),
-            (4, 13, 5, 33, 3, 2, 1),
-            (6, 6, 9, 17, 3, 2, 1),
-            (3, 4, 8, 21, 3, 1, 2),
-            (7, 11, 4, 19, 1, 1, 1),
-        ] {
-            let dims = [2, c, h, w];
-            let x = data(2 * c * h * w, 1);
-            let wt = data(co * c * k * k, 2);
-            let got = forward(&x, dims, &wt, co, k, s, d);
-            close(&got, &naive(&x, dims, &wt, co, k, s, d), 1e-5);
+        // Widths around the 8- and 16-lane vectors and 16- and 64-pixel tiles, odd channel counts.
+        for isa in Isa::supported() {
+            for &(c, co, h, w, k, s, d) in &[
+                (3, 5, 7, 9, 3, 1, 1),
+                (5, 7, 6, 70, 3, 1, 1),
+                (4, 13, 5, 33, 3, 2, 1),
+                (6, 6, 9, 17, 3, 2, 1),
+                (3, 4, 8, 21, 3, 1, 2),
+                (7, 11, 4, 19, 1, 1, 1),
+                (2, 3, 3, 5, 3, 1, 1),
+                (3, 6, 4, 24, 3, 1, 1),
+            ] {
+                let dims = [2, c, h, w];
+                let x = data(2 * c * h * w, 1);
+                let wt = data(co * c * k * k, 2);
+                let got = forward(isa, &x, dims, &wt, co, k, s, d);
+                close(&got, &naive(&x, dims, &wt, co, k, s, d), 1e-5);
+            }
         }
     }
 
+    /// The AVX2 tile sums each pixel in the AVX-512 tile's order with the same FMAs: the same
+    /// values to the bit (checked where the CPU has both).
+    #[test]
+    fn the_avx2_forward_is_the_avx512_forward_to_the_bit() {
+        let isas = Isa::supported();
+        if !(isas.contains(&Isa::Avx512) && isas.contains(&Isa::Avx2)) {
+            eprintln!("skipped: this CPU lacks AVX-512 or AVX2 ({isas:?})");
+            return;
+        }
+        for &(c, co, h, w, s) in &[(5, 7, 6, 70, 1), (4, 13, 5, 33, 2), (3, 6, 4, 24, 1)] {
+            let dims = [2, c, h, w];
+            let x = data(2 * c * h * w, 8);
+            let wt = data(co * c * 9, 9);
+            let a = forward(Isa::Avx512, &x, dims, &wt, co, 3, s, 1);
+            let b = forward(Isa::Avx2, &x, dims, &wt, co, 3, s, 1);
+            assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()));
+        }
+    }
+
+    /// On every instruction set this CPU has.
     #[test]
     fn gradients_equal_finite_sums_of_the_definition() {
+        for isa in Isa::supported() {
+            gradients_on(isa);
+        }
+    }
+
+    fn gradients_on(isa: Isa) {
         // d/dx and d/dw of sum(out * r) for random r, against the definition applied to
         // unit directions: the transposed and weight passes are exact adjoints.
-        for &(c, co, h, w, s) in &[(3, 4, 6, 20, 1), (4, 5, 7, 19, 2), (2, 3, 8, 8, 2)] {
+        for &(c, co, h, w, s) in &[(3, 4, 6, 20, 1), (4, 5, 7, 19, 2), (2, 3, 8, 8, 2), (7, 3, 5, 11, 1)] {
             let (k, d) = (3, 1);
             let dims = [2, c, h, w];
             let x = data(2 * c * h * w, 3);
@@ -964,7 +1380,7 @@ mod tests {
                     taps: &taps,
                     weights: &packed,
                 }
-                .run(&mut dx, xg, &Epilogue::default(), false);
+                .run_on(isa, &mut dx, xg, &Epilogue::default(), false);
             } else {
                 input_grad_stride2(&rp, dg, &wt, c, &mut dx, xg);
             }
@@ -999,7 +1415,7 @@ mod tests {
                 taps: &taps,
                 weights: &packed,
             }
-            .weight_grad(&rp, dg);
+            .weight_grad_on(isa, &rp, dg);
             for (t, &(ky, kx)) in order.iter().enumerate() {
                 for o in 0..co {
                     for i in 0..c {
@@ -1030,22 +1446,27 @@ mod tests {
             shift: Some(&bias),
             ..Default::default()
         };
-        let m = Pass {
-            src: &xp,
-            src_plane: xg,
-            row_step: 1,
-            taps: &taps,
-            weights: &packed,
-        }
-        .run(&mut out, og, &epi, true)
-        .expect("moments");
-        let y = super::super::plane::unpad(&out, og);
-        for o in 0..co {
-            let vals: Vec<f32> = (0..2)
-                .flat_map(|b| y[(b * co + o) * h * w..(b * co + o + 1) * h * w].to_vec())
-                .collect();
-            let want = Moments::of(&vals);
-            assert!((m[o].mean - want.mean).abs() < 1e-5 && (m[o].variance() - want.variance()).abs() < 1e-5);
+        for isa in Isa::supported() {
+            let m = Pass {
+                src: &xp,
+                src_plane: xg,
+                row_step: 1,
+                taps: &taps,
+                weights: &packed,
+            }
+            .run_on(isa, &mut out, og, &epi, true)
+            .expect("moments");
+            let y = super::super::plane::unpad(&out, og);
+            for o in 0..co {
+                let vals: Vec<f32> = (0..2)
+                    .flat_map(|b| y[(b * co + o) * h * w..(b * co + o + 1) * h * w].to_vec())
+                    .collect();
+                let want = Moments::of(&vals);
+                assert!(
+                    (m[o].mean - want.mean).abs() < 1e-5 && (m[o].variance() - want.variance()).abs() < 1e-5,
+                    "{isa:?}"
+                );
+            }
         }
     }
 }
