@@ -1,5 +1,9 @@
-// The camera: a shadow pass from the sun (depth only), then one draw writes RGB, the exact
-// class id and the metric depth.
+// The camera, deferred: a shadow pass from the sun (depth only); a geometry pass that writes
+// the exact class id, the metric depth and the surface (normal and material) of the nearest
+// fragment of each pixel; a full-screen pass that shades each pixel once from those, the sky
+// where nothing was drawn. (On llvmpipe a fragment is shaded in blocks of 4 x 4 pixels, so a
+// forward pass over the terrain's small triangles paid for two to three times the pixels it
+// showed; the geometry pass's fragments are nearly free.)
 //
 // The CLASS_* and MAT_* constants are not declared here: `mesh::shader_constants` prepends
 // them, generated from `Class` and `mesh::material`, so the ids are defined once.
@@ -85,12 +89,39 @@ fn vs_shadow(v: VsIn) -> @builtin(position) vec4<f32> {
     return frame.light_view_proj * vec4<f32>(v.position, 1.0);
 }
 
-struct FsOut {
-    @location(0) rgb: vec4<f32>,
-    @location(1) class_id: u32,
+// What the geometry pass writes per pixel; cleared to 0 (void, depth 0: the sky).
+struct GeometryOut {
+    @location(0) class_id: u32,
     // Metric depth as the bits of an f32 (R32Uint is renderable on GL ES too; R32Float is not).
-    @location(2) depth: u32,
+    @location(1) depth: u32,
+    // The surface: the normal facing the camera (octahedral, 2 x 12 bits), the material (bits
+    // 24-28) and whether it is the ground (bit 31).
+    @location(2) surface: u32,
 };
+
+// The G-buffer the shading pass reads.
+@group(1) @binding(0) var gbuffer_depth: texture_2d<u32>;
+@group(1) @binding(1) var gbuffer_surface: texture_2d<u32>;
+
+fn pack_surface(n: vec3<f32>, material: u32, ground: bool) -> u32 {
+    // Octahedral encoding of the unit normal.
+    var p = n.xy / (abs(n.x) + abs(n.y) + abs(n.z));
+    if n.z < 0.0 {
+        let s = select(vec2<f32>(-1.0), vec2<f32>(1.0), p >= vec2<f32>(0.0));
+        p = (1.0 - abs(p.yx)) * s;
+    }
+    let q = vec2<u32>(round(clamp(p * 0.5 + 0.5, vec2<f32>(0.0), vec2<f32>(1.0)) * 4095.0));
+    return q.x | (q.y << 12u) | (min(material, 31u) << 24u) | (select(0u, 1u, ground) << 31u);
+}
+
+fn surface_normal(surface: u32) -> vec3<f32> {
+    let p = vec2<f32>(f32(surface & 0xfffu), f32((surface >> 12u) & 0xfffu)) / 4095.0 * 2.0 - 1.0;
+    var n = vec3<f32>(p, 1.0 - abs(p.x) - abs(p.y));
+    let t = max(-n.z, 0.0);
+    n.x = n.x + select(t, -t, n.x >= 0.0);
+    n.y = n.y + select(t, -t, n.y >= 0.0);
+    return normalize(n);
+}
 
 // ---- procedural noise ----
 fn hash2(p: vec2<i32>) -> f32 {
@@ -164,8 +195,9 @@ fn sun_visibility(w: vec3<f32>, n: vec3<f32>) -> f32 {
     return select(1.0, lit, inside);
 }
 
+// The geometry pass: class, depth and surface of the nearest fragment.
 @fragment
-fn fs_main(in: VsOut) -> FsOut {
+fn fs_geometry(in: VsOut) -> GeometryOut {
     var class_id = in.packed & 0xffu;
     var material = (in.packed >> 8u) & 0xffu;
     let ground = material == MAT_TERRAIN;
@@ -177,12 +209,21 @@ fn fs_main(in: VsOut) -> FsOut {
         class_id = textureLoad(ground_class, vec2<i32>(ix, iy), 0).r;
         material = ground_material(class_id);
     }
-    let view = normalize(in.world - frame.camera_pos.xyz);
+    let view = in.world - frame.camera_pos.xyz;
     var n = normalize(in.normal);
     if dot(n, view) > 0.0 {
         n = -n;
     }
-    let w = in.world;
+    var out: GeometryOut;
+    out.class_id = class_id;
+    out.depth = bitcast<u32>(in.depth);
+    out.surface = pack_surface(n, material, ground);
+    return out;
+}
+
+// The shading of a surface point `w` (normal `n` facing the camera, seen along the unit
+// `view` from the camera at optical depth `depth`, at pixel `px`): the camera's RGB.
+fn shade(w: vec3<f32>, n: vec3<f32>, view: vec3<f32>, material: u32, ground: bool, depth: f32, px: vec2<f32>) -> vec3<f32> {
     let sun_dir = frame.sun_dir.xyz;
     let overcast = frame.horizon.w;
     let wetness = frame.ambient.w;
@@ -250,41 +291,36 @@ fn fs_main(in: VsOut) -> FsOut {
         color = mix(water, reflected, clamp(fresnel + 0.25, 0.0, 1.0) * mix(1.0, 0.5, muddy));
     }
     // Aerial perspective: distant things fade towards the horizon colour.
-    let fog = 1.0 - exp(-in.depth / 350.0);
+    let fog = 1.0 - exp(-depth / 350.0);
     color = mix(color, frame.horizon.rgb, fog);
-    var out: FsOut;
-    out.rgb = vec4<f32>(camera_response(color, in.clip.xy), 1.0);
-    out.class_id = class_id;
-    out.depth = bitcast<u32>(in.depth);
-    return out;
+    return camera_response(color, px);
 }
 
-// ---- the sky: a full-screen triangle behind everything ----
-struct SkyOut {
-    @builtin(position) clip: vec4<f32>,
-    @location(0) ndc: vec2<f32>,
-};
-
+// ---- the shading pass: a full-screen triangle ----
 @vertex
-fn vs_sky(@builtin(vertex_index) i: u32) -> SkyOut {
+fn vs_screen(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
     let xy = vec2<f32>(f32((i << 1u) & 2u), f32(i & 2u)) * 2.0 - 1.0;
-    var out: SkyOut;
-    out.clip = vec4<f32>(xy, 1.0, 1.0);
-    out.ndc = xy;
-    return out;
+    return vec4<f32>(xy, 1.0, 1.0);
 }
 
 @fragment
-fn fs_sky(in: SkyOut) -> FsOut {
-    // Pixel -> optical ray -> world direction.
-    let size = frame.grid2.yz;
-    let u = (in.ndc.x * 0.5 + 0.5) * size.x;
-    let v = (0.5 - in.ndc.y * 0.5) * size.y;
-    let ray_cam = vec3<f32>((u - frame.intrinsics.z) / frame.intrinsics.x, (v - frame.intrinsics.w) / frame.intrinsics.y, 1.0);
-    let dir = normalize((frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz);
-    var out: FsOut;
-    out.rgb = vec4<f32>(camera_response(sky_color(dir), vec2<f32>(u, v)), 1.0);
-    out.class_id = CLASS_VOID; // the sky
-    out.depth = 0u;
-    return out;
+fn fs_shade(@builtin(position) pixel: vec4<f32>) -> @location(0) vec4<f32> {
+    // Pixel centre -> optical ray -> world direction.
+    let px = pixel.xy;
+    let at = vec2<i32>(floor(px));
+    let ray_cam = vec3<f32>((px.x - frame.intrinsics.z) / frame.intrinsics.x, (px.y - frame.intrinsics.w) / frame.intrinsics.y, 1.0);
+    let ray = (frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz;
+    let view = normalize(ray);
+    let depth_bits = textureLoad(gbuffer_depth, at, 0).r;
+    if depth_bits == 0u {
+        // Nothing drawn: the sky.
+        return vec4<f32>(camera_response(sky_color(view), px), 1.0);
+    }
+    let depth = bitcast<f32>(depth_bits);
+    let surface = textureLoad(gbuffer_surface, at, 0).r;
+    // The point on the optical ray at that depth (`ray` has optical z 1).
+    let w = frame.camera_pos.xyz + ray * depth;
+    let material = (surface >> 24u) & 31u;
+    let ground = (surface >> 31u) == 1u;
+    return vec4<f32>(shade(w, surface_normal(surface), view, material, ground, depth, px), 1.0);
 }

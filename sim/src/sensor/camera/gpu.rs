@@ -1,6 +1,6 @@
 //! The GPU side of the camera: the device, the frame's bindings (uniform, ground class
-//! texture, the sun's shadow map), the three pipelines (shadow, scene and sky), and the render
-//! targets with their readback.
+//! texture, the sun's shadow map), the three pipelines (shadow, geometry and shading), and the
+//! render targets with their readback.
 
 use wgpu::util::DeviceExt;
 
@@ -260,129 +260,177 @@ pub(crate) fn frame_bindings(device: &wgpu::Device, queue: &wgpu::Queue, world: 
     }
 }
 
-/// The scene pipeline (RGB, class and depth targets, depth test), the sky pipeline and the
-/// shadow pipeline (depth only, from the sun).
-pub(crate) fn pipelines(
-    device: &wgpu::Device,
-    bindings: &FrameBindings,
-) -> (wgpu::RenderPipeline, wgpu::RenderPipeline, wgpu::RenderPipeline) {
+/// The camera's pipelines and the layout of the G-buffer the shading pass reads.
+pub(crate) struct Pipelines {
+    /// Class, depth and surface of the nearest fragment (depth test).
+    pub geometry: wgpu::RenderPipeline,
+    /// RGB of every pixel from the G-buffer, the sky where nothing was drawn.
+    pub shade: wgpu::RenderPipeline,
+    /// Depth only, from the sun.
+    pub shadow: wgpu::RenderPipeline,
+    /// Group 1 of the shading pass: the depth and surface targets.
+    pub gbuffer_layout: wgpu::BindGroupLayout,
+}
+
+/// The G-buffer's formats: class, depth bits and surface (see `camera.wgsl`).
+pub(crate) const GEOMETRY_FORMATS: [wgpu::TextureFormat; 3] = [
+    wgpu::TextureFormat::R8Uint,
+    wgpu::TextureFormat::R32Uint,
+    wgpu::TextureFormat::R32Uint,
+];
+
+pub(crate) fn pipelines(device: &wgpu::Device, bindings: &FrameBindings) -> Pipelines {
     let layout = &bindings.scene_layout;
     let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some("camera.wgsl"),
         source: wgpu::ShaderSource::Wgsl(format!("{}{}", shader_constants(), include_str!("camera.wgsl")).into()),
     });
-    let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-        label: Some("camera"),
+    let uint_texture = |binding: u32| wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::FRAGMENT,
+        ty: wgpu::BindingType::Texture {
+            sample_type: wgpu::TextureSampleType::Uint,
+            view_dimension: wgpu::TextureViewDimension::D2,
+            multisampled: false,
+        },
+        count: None,
+    };
+    let gbuffer_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("g-buffer layout"),
+        entries: &[uint_texture(0), uint_texture(1)],
+    });
+    let geometry_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("geometry"),
         bind_group_layouts: &[Some(layout)],
         immediate_size: 0,
     });
-    let targets = [
-        Some(wgpu::ColorTargetState {
-            format: wgpu::TextureFormat::Rgba8Unorm,
-            blend: None,
-            write_mask: wgpu::ColorWrites::ALL,
-        }),
-        Some(wgpu::ColorTargetState {
-            format: wgpu::TextureFormat::R8Uint,
-            blend: None,
-            write_mask: wgpu::ColorWrites::ALL,
-        }),
-        Some(wgpu::ColorTargetState {
-            format: wgpu::TextureFormat::R32Uint,
-            blend: None,
-            write_mask: wgpu::ColorWrites::ALL,
-        }),
-    ];
+    let shade_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some("shade"),
+        bind_group_layouts: &[Some(layout), Some(&gbuffer_layout)],
+        immediate_size: 0,
+    });
     let attributes = wgpu::vertex_attr_array![0 => Float32x3, 1 => Float32x3, 2 => Uint32];
-    let make = |vs: &str,
-                fs: &str,
-                buffers: &[Option<wgpu::VertexBufferLayout>],
-                depth_write: bool,
-                compare: wgpu::CompareFunction| {
-        device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some(vs),
-            layout: Some(&pipeline_layout),
-            vertex: wgpu::VertexState {
-                module: &shader,
-                entry_point: Some(vs),
-                compilation_options: Default::default(),
-                buffers,
-            },
-            primitive: wgpu::PrimitiveState {
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: wgpu::TextureFormat::Depth32Float,
-                depth_write_enabled: Some(depth_write),
-                depth_compare: Some(compare),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
-            multisample: Default::default(),
-            fragment: Some(wgpu::FragmentState {
-                module: &shader,
-                entry_point: Some(fs),
-                compilation_options: Default::default(),
-                targets: &targets,
-            }),
-            multiview_mask: None,
-            cache: None,
-        })
-    };
-    let vertex_layout = wgpu::VertexBufferLayout {
+    let vertex_layout = || wgpu::VertexBufferLayout {
         array_stride: std::mem::size_of::<Vertex>() as u64,
         step_mode: wgpu::VertexStepMode::Vertex,
         attributes: &attributes,
     };
-    let pipeline = make(
-        "vs_main",
-        "fs_main",
-        &[Some(vertex_layout)],
-        true,
-        wgpu::CompareFunction::Less,
-    );
-    let sky_pipeline = make("vs_sky", "fs_sky", &[], false, wgpu::CompareFunction::LessEqual);
+    let no_blend = |format| {
+        Some(wgpu::ColorTargetState {
+            format,
+            blend: None,
+            write_mask: wgpu::ColorWrites::ALL,
+        })
+    };
+    let primitive = wgpu::PrimitiveState {
+        cull_mode: None,
+        ..Default::default()
+    };
+    // Nearest fragment wins, written to a 32-bit float z-buffer.
+    let depth_test = |bias| wgpu::DepthStencilState {
+        format: wgpu::TextureFormat::Depth32Float,
+        depth_write_enabled: Some(true),
+        depth_compare: Some(wgpu::CompareFunction::Less),
+        stencil: Default::default(),
+        bias,
+    };
+    let geometry = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("geometry"),
+        layout: Some(&geometry_layout),
+        vertex: wgpu::VertexState {
+            module: &shader,
+            entry_point: Some("vs_main"),
+            compilation_options: Default::default(),
+            buffers: &[Some(vertex_layout())],
+        },
+        primitive,
+        depth_stencil: Some(depth_test(Default::default())),
+        multisample: Default::default(),
+        fragment: Some(wgpu::FragmentState {
+            module: &shader,
+            entry_point: Some("fs_geometry"),
+            compilation_options: Default::default(),
+            targets: &GEOMETRY_FORMATS.map(no_blend),
+        }),
+        multiview_mask: None,
+        cache: None,
+    });
+    let shade = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+        label: Some("shade"),
+        layout: Some(&shade_layout),
+        vertex: wgpu::VertexState {
+            module: &shader,
+            entry_point: Some("vs_screen"),
+            compilation_options: Default::default(),
+            buffers: &[],
+        },
+        primitive,
+        depth_stencil: None,
+        multisample: Default::default(),
+        fragment: Some(wgpu::FragmentState {
+            module: &shader,
+            entry_point: Some("fs_shade"),
+            compilation_options: Default::default(),
+            targets: &[no_blend(wgpu::TextureFormat::Rgba8Unorm)],
+        }),
+        multiview_mask: None,
+        cache: None,
+    });
     let shadow_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some("shadow"),
         bind_group_layouts: &[Some(&bindings.shadow_layout)],
         immediate_size: 0,
     });
-    let shadow_pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+    let shadow = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
         label: Some("vs_shadow"),
         layout: Some(&shadow_layout),
         vertex: wgpu::VertexState {
             module: &shader,
             entry_point: Some("vs_shadow"),
             compilation_options: Default::default(),
-            buffers: &[Some(wgpu::VertexBufferLayout {
-                array_stride: std::mem::size_of::<Vertex>() as u64,
-                step_mode: wgpu::VertexStepMode::Vertex,
-                attributes: &attributes,
-            })],
+            buffers: &[Some(vertex_layout())],
         },
-        primitive: wgpu::PrimitiveState {
-            cull_mode: None,
-            ..Default::default()
-        },
-        depth_stencil: Some(wgpu::DepthStencilState {
-            format: wgpu::TextureFormat::Depth32Float,
-            depth_write_enabled: Some(true),
-            depth_compare: Some(wgpu::CompareFunction::Less),
-            stencil: Default::default(),
-            // Against shadow acne on the objects' own lit faces.
-            bias: wgpu::DepthBiasState {
-                constant: 4,
-                slope_scale: 2.0,
-                clamp: 0.0,
-            },
-        }),
+        primitive,
+        // Against shadow acne on the objects' own lit faces.
+        depth_stencil: Some(depth_test(wgpu::DepthBiasState {
+            constant: 4,
+            slope_scale: 2.0,
+            clamp: 0.0,
+        })),
         multisample: Default::default(),
         fragment: None,
         multiview_mask: None,
         cache: None,
     });
-    (pipeline, sky_pipeline, shadow_pipeline)
+    Pipelines {
+        geometry,
+        shade,
+        shadow,
+        gbuffer_layout,
+    }
+}
+
+/// The shading pass's group 1: the geometry pass's depth and surface targets.
+pub(crate) fn gbuffer_bindings(
+    device: &wgpu::Device,
+    layout: &wgpu::BindGroupLayout,
+    depth: &Target,
+    surface: &Target,
+) -> wgpu::BindGroup {
+    device.create_bind_group(&wgpu::BindGroupDescriptor {
+        label: Some("g-buffer"),
+        layout,
+        entries: &[
+            wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::TextureView(&depth.view),
+            },
+            wgpu::BindGroupEntry {
+                binding: 1,
+                resource: wgpu::BindingResource::TextureView(&surface.view),
+            },
+        ],
+    })
 }
 
 impl Target {
@@ -406,7 +454,9 @@ impl Target {
             sample_count: 1,
             dimension: wgpu::TextureDimension::D2,
             format,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT | wgpu::TextureUsages::COPY_SRC,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::COPY_SRC
+                | wgpu::TextureUsages::TEXTURE_BINDING,
             view_formats: &[],
         });
         let padded_row = (w * bpp).div_ceil(wgpu::COPY_BYTES_PER_ROW_ALIGNMENT) * wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;

@@ -1,6 +1,7 @@
 //! The camera: pinhole model and calibration (Eq. 1), the world as triangles, the light and
-//! the sensor (sun, sky, shadows, weather, exposure, noise), and the wgpu renderer writing RGB,
-//! exact labels and depth in one pass after the sun's shadow pass.
+//! the sensor (sun, sky, shadows, weather, exposure, noise), and the wgpu renderer: the sun's
+//! shadow pass, a geometry pass writing exact labels, depth and surfaces, a full-screen pass
+//! shading RGB from them.
 
 mod gpu;
 pub mod light;

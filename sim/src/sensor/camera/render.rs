@@ -1,6 +1,7 @@
 //! The camera renderer: wgpu, offscreen, no window. A depth-only pass from the sun fills the
-//! shadow map, then one pass writes RGB, the exact label image and metric depth; the sensor's
-//! blur and noise are applied to the RGB on the CPU (`light::develop`). On a machine without a GPU it runs on Mesa's software drivers (Vulkan
+//! shadow map; the geometry pass writes the exact label image, metric depth and each pixel's
+//! surface (normal, material); a full-screen pass shades every pixel once from those (deferred
+//! shading); the sensor's blur and noise are applied to the RGB on the CPU (`light::develop`). On a machine without a GPU it runs on Mesa's software drivers (Vulkan
 //! llvmpipe from Debian's `mesa-vulkan-drivers`, or GL through EGL).
 
 use parry3d::math::{Pose, Vector};
@@ -8,7 +9,8 @@ use wgpu::util::DeviceExt;
 
 use crate::pose::rows_4x4;
 use crate::sensor::camera::gpu::{
-    FrameUniform, SHADOW_MAP_PX, Target, depth_buffer, frame_bindings, open_device, pipelines,
+    FrameUniform, GEOMETRY_FORMATS, SHADOW_MAP_PX, Target, depth_buffer, frame_bindings, gbuffer_bindings, open_device,
+    pipelines,
 };
 use crate::sensor::camera::light::{Exposure, Look, SkyLight, develop_with};
 use crate::sensor::camera::mesh::{
@@ -67,10 +69,11 @@ pub struct CameraRenderer {
     model: CameraModel,
     look: Look,
     sky: SkyLight,
-    pipeline: wgpu::RenderPipeline,
-    sky_pipeline: wgpu::RenderPipeline,
+    geometry_pipeline: wgpu::RenderPipeline,
+    shade_pipeline: wgpu::RenderPipeline,
     shadow_pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
+    gbuffer: wgpu::BindGroup,
     shadow_bind_group: wgpu::BindGroup,
     shadow_map: wgpu::TextureView,
     uniform: wgpu::Buffer,
@@ -83,6 +86,8 @@ pub struct CameraRenderer {
     color: Target,
     label: Target,
     depth_out: Target,
+    /// The G-buffer's surface target (normal and material), read by the shading pass only.
+    surface: Target,
     depth: wgpu::TextureView,
     scratch: Vec<Vertex>,
     scratch_indices: Vec<u32>,
@@ -129,7 +134,7 @@ impl CameraRenderer {
     pub fn new(world: &World, model: &CameraModel, look: &Look) -> Result<CameraRenderer, CameraError> {
         let (device, queue, adapter_name) = open_device(world)?;
         let bindings = frame_bindings(&device, &queue, world);
-        let (pipeline, sky_pipeline, shadow_pipeline) = pipelines(&device, &bindings);
+        let pipelines = pipelines(&device, &bindings);
 
         let (static_vertices, tiles) = static_tiles(world);
         let static_buffer = (!static_vertices.is_empty()).then(|| {
@@ -145,8 +150,11 @@ impl CameraRenderer {
         let index_buffer = Self::index_buffer(&device, index_capacity);
         let (w, h) = (model.width_px, model.height_px);
         let color = Target::new(&device, w, h, wgpu::TextureFormat::Rgba8Unorm, 4, "rgb");
-        let label = Target::new(&device, w, h, wgpu::TextureFormat::R8Uint, 1, "label");
-        let depth_out = Target::new(&device, w, h, wgpu::TextureFormat::R32Uint, 4, "depth");
+        let [label_format, depth_format, surface_format] = GEOMETRY_FORMATS;
+        let label = Target::new(&device, w, h, label_format, 1, "label");
+        let depth_out = Target::new(&device, w, h, depth_format, 4, "depth");
+        let surface = Target::new(&device, w, h, surface_format, 4, "surface");
+        let gbuffer = gbuffer_bindings(&device, &pipelines.gbuffer_layout, &depth_out, &surface);
         let depth = depth_buffer(&device, w, h);
         Ok(CameraRenderer {
             device,
@@ -155,10 +163,11 @@ impl CameraRenderer {
             model: model.clone(),
             look: look.clone(),
             sky: look.sky_light(),
-            pipeline,
-            sky_pipeline,
-            shadow_pipeline,
+            geometry_pipeline: pipelines.geometry,
+            shade_pipeline: pipelines.shade,
+            shadow_pipeline: pipelines.shadow,
             bind_group: bindings.scene,
+            gbuffer,
             shadow_bind_group: bindings.shadow,
             shadow_map: bindings.shadow_map,
             uniform: bindings.uniform,
@@ -171,6 +180,7 @@ impl CameraRenderer {
             color,
             label,
             depth_out,
+            surface,
             depth,
             scratch: Vec::new(),
             scratch_indices: Vec::new(),
@@ -234,6 +244,7 @@ impl CameraRenderer {
             self.draw_shadows(&mut encoder, &light_view_proj, &planes, actors_from..dynamic_count);
         }
         self.draw(&mut encoder, cam, &planes, dynamic_count);
+        self.shade(&mut encoder);
         let mut frame = self.read_back(encoder)?;
         develop_with(
             &mut frame.rgb,
@@ -467,9 +478,9 @@ impl CameraRenderer {
         }
     }
 
-    /// The render pass: front to back, so that the depth test rejects hidden fragments before
-    /// shading (llvmpipe shades on the CPU): near object tiles, then terrain and actors (built
-    /// near to far), then the sky where nothing was drawn.
+    /// The geometry pass: front to back, so that the depth test rejects hidden fragments early:
+    /// near object tiles, then terrain and actors (built near to far). Where nothing is drawn
+    /// the targets keep their clear value: void, depth 0 (the sky).
     fn draw(&mut self, encoder: &mut wgpu::CommandEncoder, cam: Vector, planes: &[[f32; 4]; 5], dynamic_count: u32) {
         fn attach(t: &Target) -> Option<wgpu::RenderPassColorAttachment<'_>> {
             Some(wgpu::RenderPassColorAttachment {
@@ -484,7 +495,7 @@ impl CameraRenderer {
         }
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("camera"),
-            color_attachments: &[attach(&self.color), attach(&self.label), attach(&self.depth_out)],
+            color_attachments: &[attach(&self.label), attach(&self.depth_out), attach(&self.surface)],
             depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
                 view: &self.depth,
                 depth_ops: Some(wgpu::Operations {
@@ -498,7 +509,7 @@ impl CameraRenderer {
             multiview_mask: None,
         });
         pass.set_bind_group(0, &self.bind_group, &[]);
-        pass.set_pipeline(&self.pipeline);
+        pass.set_pipeline(&self.geometry_pipeline);
         if let Some(buffer) = &self.static_buffer {
             let mut visible: Vec<(f32, &Tile)> = self
                 .tiles
@@ -523,7 +534,29 @@ impl CameraRenderer {
             pass.set_index_buffer(self.index_buffer.slice(..), wgpu::IndexFormat::Uint32);
             pass.draw_indexed(0..dynamic_count, 0, 0..1);
         }
-        pass.set_pipeline(&self.sky_pipeline);
+    }
+
+    /// The shading pass: one full-screen triangle, every pixel shaded once from the G-buffer.
+    fn shade(&self, encoder: &mut wgpu::CommandEncoder) {
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("shade"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &self.color.view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color::TRANSPARENT),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_bind_group(0, &self.bind_group, &[]);
+        pass.set_bind_group(1, &self.gbuffer, &[]);
+        pass.set_pipeline(&self.shade_pipeline);
         pass.draw(0..3, 0..1);
     }
 
