@@ -1,9 +1,10 @@
 // The camera, deferred: a shadow pass from the sun (depth only); a geometry pass that writes
 // the exact class id, the metric depth and the surface (normal and material) of the nearest
 // fragment of each pixel; a full-screen pass that shades each pixel once from those, the sky
-// where nothing was drawn. (On llvmpipe a fragment is shaded in blocks of 4 x 4 pixels, so a
-// forward pass over the terrain's small triangles paid for two to three times the pixels it
-// showed; the geometry pass's fragments are nearly free.)
+// where nothing was drawn. (On llvmpipe fragments are shaded in blocks of 4 x 4 pixels, so a
+// forward pass over the terrain's small triangles also shaded the lanes its triangles did not
+// cover: about 27 ms of CPU a frame against 23 for shading every pixel once here; the geometry
+// pass's own fragments are cheap.)
 //
 // The CLASS_* and MAT_* constants are not declared here: `mesh::shader_constants` prepends
 // them, generated from `Class` and `mesh::material`, so the ids are defined once.
