@@ -1,5 +1,8 @@
 //! Simulating a sequence: drive, then at every frame a LiDAR scan (each column from the pose
-//! at its own time), a camera image at the frame's time and the exact BEV truth.
+//! at its own time), a camera image exposed as the sweep crosses the camera's axis (from the
+//! pose of then) and the exact BEV truth.
+
+use parry3d::math::Vector;
 
 use crate::bev::{BevGrid, rasterize_truth};
 use crate::drive::{Drive, Route, drive};
@@ -23,6 +26,9 @@ pub struct Simulator<'w> {
     /// Wall time of the last [`Simulator::frame`]: LiDAR, camera, BEV truth, milliseconds
     /// (the camera's overlaps the other two).
     pub last_times_ms: [f64; 3],
+    /// When the camera is exposed, seconds after a scan's start: as the sweep crosses its
+    /// optical axis ([`LidarModel::time_facing_s`]).
+    pub camera_delay_s: f64,
 }
 
 impl<'w> Simulator<'w> {
@@ -31,6 +37,7 @@ impl<'w> Simulator<'w> {
         let lidar =
             LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz).with_wetness(spec.weather.wetness);
         let camera = CameraModel::from_spec(&spec.sensors.camera);
+        let camera_delay_s = lidar.time_facing_s(camera.lidar_from_optical.rotation * Vector::Z) as f64;
         let renderer = CameraRenderer::new(world, &camera, &Look::from_spec(spec))?;
         Ok(Simulator {
             world,
@@ -40,6 +47,7 @@ impl<'w> Simulator<'w> {
             renderer,
             spec: spec.clone(),
             last_times_ms: [0.0; 3],
+            camera_delay_s,
         })
     }
 
@@ -73,18 +81,19 @@ impl<'w> Simulator<'w> {
         let (world, lidar, grid) = (self.world, &self.lidar, &self.grid);
         let renderer = &mut self.renderer;
         let exposure = Exposure::for_sequence(&self.spec, sequence);
+        // The camera is exposed as the sweep crosses its optical axis, from the pose of then:
+        // the returns it sees are then within a few milliseconds of it (the LiDAR frame of
+        // each column is the pose at the column's own time), as on a synchronised rig; exposed
+        // at the scan's start instead, half a turn (50 ms at 10 Hz) of the vehicle's motion
+        // lay between them, and the returns missed the edges they were cast at by pixels.
+        let camera_t = poses.stamp_s + self.camera_delay_s;
+        let camera_pose = pose_at(camera_t);
         // The render on a thread of its own (it mostly waits for llvmpipe's threads), the
         // caster on the whole rayon pool.
         let ((scan, labels, lidar_ms, truth_ms), (image, camera_ms)) = std::thread::scope(|s| {
             let camera = s.spawn(|| {
                 let t = std::time::Instant::now();
-                let image = renderer.render(
-                    world,
-                    &poses.exact_world_from_lidar,
-                    poses.stamp_s,
-                    &exposure,
-                    crate::rng::mix(seed, 0xCA3E),
-                );
+                let image = renderer.render(world, &camera_pose, camera_t, &exposure, crate::rng::mix(seed, 0xCA3E));
                 (image, ms(t))
             });
             let t0 = std::time::Instant::now();

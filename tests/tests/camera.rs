@@ -1,29 +1,42 @@
 //! End-to-end tests of the camera: calibration against the LiDAR, determinism, labels.
 
 use parry3d::math::Pose;
+use sim::sensor::lidar::model::Scan;
 use sim::sensor::lidar::scan::cast_scan;
-use sim::{CameraModel, CameraRenderer, Class, Exposure, LidarModel, Look, Scenario, World};
+use sim::{CameraFrame, CameraModel, CameraRenderer, Class, Exposure, LidarModel, Look, Scenario, World};
 
 fn road_pose(world: &World, k: usize, height_m: f32) -> Pose {
     world.pose_on_road(k, height_m).expect("a road")
+}
+
+/// A noiseless scan and a frame from each of the given road poses of the default world.
+fn still_scans(road_indices: &[usize]) -> (CameraModel, Vec<(Scan, CameraFrame)>) {
+    let scenario = Scenario::embedded_default();
+    let world = World::generate(&scenario.spec.world);
+    let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
+    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
+    let mut renderer = CameraRenderer::new(&world, &camera, &Look::default()).expect("a graphics adapter");
+    let shots = road_indices
+        .iter()
+        .map(|&k| {
+            let pose = road_pose(&world, k, lidar.base_from_lidar.translation.z);
+            let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, 1);
+            let frame = renderer
+                .render(&world, &pose, 0.0, &Exposure::NEUTRAL, 3)
+                .expect("render");
+            (scan, frame)
+        })
+        .collect();
+    (camera, shots)
 }
 
 /// Eq. 1 with K and T from `sim`: every LiDAR point the depth image shows unoccluded lands on a
 /// pixel of its own class, for at least 99% of them.
 #[test]
 fn lidar_points_project_onto_pixels_of_their_class() {
-    let scenario = Scenario::embedded_default();
-    let world = World::generate(&scenario.spec.world);
-    let lidar = LidarModel::from_spec(&scenario.spec.sensors.lidar, 10.0).noiseless();
-    let camera = CameraModel::from_spec(&scenario.spec.sensors.camera);
-    let mut renderer = CameraRenderer::new(&world, &camera, &Look::default()).expect("a graphics adapter");
+    let (camera, shots) = still_scans(&[0, 300, 600]);
     let (mut checked, mut agree, mut occluded) = (0usize, 0usize, 0usize);
-    for k in [0, 300, 600] {
-        let pose = road_pose(&world, k, lidar.base_from_lidar.translation.z);
-        let scan = cast_scan(&world, &lidar, &|_| pose, 0.0, 1);
-        let frame = renderer
-            .render(&world, &pose, 0.0, &Exposure::NEUTRAL, 3)
-            .expect("render");
+    for (scan, frame) in &shots {
         for p in scan.returns() {
             let Some((u, v, depth)) = camera.project(p.position()) else {
                 continue;
@@ -52,6 +65,30 @@ fn lidar_points_project_onto_pixels_of_their_class() {
         "only {:.2}% of {checked} visible points land on a pixel of their class",
         100.0 * rate
     );
+}
+
+/// The camera draws the surfaces the LiDAR hits: round objects are tessellated to within half a
+/// pixel of their true outline at every distance, so a scan's returns land on drawn pixels, not
+/// on the sky, but for a few right at silhouettes. With the fixed 6 and 12 segments around of
+/// before, 1% of these scans' returns landed on the sky (crowns beyond 35 m mostly).
+#[test]
+fn returns_land_on_drawn_surfaces_not_on_the_sky() {
+    let (camera, shots) = still_scans(&[0, 150, 300, 450, 600, 750, 900]);
+    let (mut projected, mut sky) = (0usize, 0usize);
+    for (scan, frame) in &shots {
+        for p in scan.returns() {
+            let Some((u, v, _)) = camera.project(p.position()) else {
+                continue;
+            };
+            projected += 1;
+            sky += (frame.depth_m[v as usize * frame.width as usize + u as usize] <= 0.0) as usize;
+        }
+    }
+    let share = sky as f64 / projected as f64;
+    eprintln!("{sky} of {projected} returns on sky pixels ({share:.4})");
+    assert!(projected > 20_000, "{projected} returns in the image");
+    // Measured: 82 of 55,515 (0.15%); 547 (0.99%) with the fixed tessellation.
+    assert!(share < 0.004, "{sky} of {projected} returns land on sky pixels");
 }
 
 #[test]

@@ -122,9 +122,11 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
     let clean = accuracy(Segmenter::Exact);
     // The label image and the points' own classes disagree only where a point lands on a
     // pixel across a class boundary (the CI camera is 160 x 100, so a pixel is large).
+    // Measured 0.991 with the camera exposed as the sweep crosses its axis, 0.956 when it was
+    // exposed at the scan's start.
     let agree = clean.accuracy_vs_exact_aggregated.expect("cells");
     eprintln!("exact-image pseudo-labels vs exact aggregated truth: {agree:.4}");
-    assert!(agree >= 0.95, "pseudo vs exact aggregated: {agree}");
+    assert!(agree >= 0.98, "pseudo vs exact aggregated: {agree}");
     // The paper's projection labels occluded points with the occluder's class: worse.
     let paper = config();
     let pts: Vec<LabelledPoints> = frames.iter().map(|f| label_points(f, &paper, &f.image.label)).collect();
@@ -162,9 +164,15 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
             .accuracy_vs_world
             .expect("a2"),
     );
-    eprintln!("accuracy vs world: exact {a0:.3}, noise 0.3 {a1:.3}, noise 0.9 {a2:.3}");
+    eprintln!(
+        "accuracy vs world: exact {a0:.3} on {} cells, noise 0.3 {a1:.3}, noise 0.9 {a2:.3}",
+        clean.cells_vs_world
+    );
     assert!(a0 > a1 && a1 > a2, "accuracy must fall as noise rises: {a0} {a1} {a2}");
-    assert!(a0 > 0.8, "exact segmentation pseudo-labels vs world truth: {a0}");
+    // Measured 0.794 on 28,501 cells (0.813 on 26,294 before the camera was synchronised: the
+    // returns it then missed were dropped as occluded; of the 2,207 cells they add, 1,253 agree
+    // with the world truth, fewer than the rest do).
+    assert!(a0 > 0.77, "exact segmentation pseudo-labels vs world truth: {a0}");
 }
 
 #[test]
@@ -236,4 +244,43 @@ fn with_the_terrain_crop_every_in_view_return_lands_in_a_labelled_cell() {
     );
     assert!(seen > 10_000, "{seen} returns");
     assert!(share(covered) >= 0.995, "terrain crop covers {:.4}", share(covered));
+}
+
+/// Eq. 1 on a moving rig: the camera is exposed as the sweep crosses its axis, so the returns
+/// of a driving vehicle land on pixels of their own class (the points the depth image shows)
+/// and almost none on the sky. Exposed at the scan's start instead (half a turn, 50 ms, of the
+/// vehicle's motion between them), the returns miss the edges they were cast at.
+#[test]
+fn a_moving_rigs_returns_land_on_pixels_of_their_class() {
+    let frames = frames(30);
+    let (mut projected, mut sky, mut visible, mut agree) = (0usize, 0usize, 0usize, 0usize);
+    for f in &frames {
+        let img = &f.image;
+        for p in f.scan.returns() {
+            let Some((u, v, depth)) = f.camera.project(p.position()) else {
+                continue;
+            };
+            projected += 1;
+            let i = v as usize * img.width as usize + u as usize;
+            let d = img.depth_m[i];
+            if d <= 0.0 {
+                sky += 1;
+            } else if (d - depth).abs() <= 0.03 * depth + 0.05 {
+                visible += 1;
+                agree += (img.label[i] == p.class) as usize;
+            }
+        }
+    }
+    let (sky_share, agreement) = (sky as f64 / projected as f64, agree as f64 / visible as f64);
+    eprintln!(
+        "moving rig: {sky} of {projected} returns on sky ({sky_share:.4}), {agree} of {visible} visible agree ({agreement:.4})"
+    );
+    assert!(visible > 5_000, "{visible} visible returns");
+    // Measured on this 160 x 100 camera (large pixels): synchronised 0.65% on sky and 99.1%
+    // agreeing; exposed at the scan's start 5.7% and 96.1%.
+    assert!(sky_share < 0.015, "{sky} of {projected} returns on sky pixels");
+    assert!(
+        agreement >= 0.985,
+        "{agreement:.4} of {visible} visible returns on pixels of their class"
+    );
 }

@@ -85,6 +85,43 @@ fn curvature_radius(shape: &SharedShape) -> f32 {
     }
 }
 
+/// A primitive's vertices and triangles in its own frame, every face within `tolerance_m` of the
+/// true surface (the scheme of the module doc: curved faces straddle the surface, capsules stay
+/// inscribed, flat-faced shapes are exact); `None` for shapes that are not primitives. The PLY
+/// mesh and the camera tessellate with it, so that what the camera draws and what the LiDAR
+/// hits differ by at most the tolerance.
+pub fn tessellate(shape: &SharedShape, tolerance_m: f32) -> Option<(Vec<Vector>, Vec<[u32; 3]>)> {
+    let radius = curvature_radius(shape);
+    // Inscribed, a face lies up to `depth` inside the surface: the sagitta `s` for the
+    // chords of cylinders and cones, about `2 s` at the middle of a ball's faces (curved
+    // both ways). Segments for a depth of twice the tolerance, then the vertices moved out
+    // by half the depth, so the faces straddle the surface within the tolerance either way
+    // (capsules, only the walkers, stay inscribed with a depth of the tolerance).
+    let (capsule, ball) = (shape.as_capsule().is_some(), shape.as_ball().is_some());
+    let sagitta_m = if capsule {
+        tolerance_m * 0.5
+    } else if ball {
+        tolerance_m
+    } else {
+        2.0 * tolerance_m
+    };
+    let segments = segments_for(radius, sagitta_m);
+    let (mut points, tris) = primitive_trimesh(shape, segments)?;
+    if radius > 0.0 && !capsule {
+        let s = 1.0 - (std::f32::consts::PI / segments as f32).cos();
+        let scale = 1.0 + if ball { s } else { 0.5 * s };
+        for p in &mut points {
+            // Balls about their centre; cylinders and cones across their axis (local y).
+            *p = if ball {
+                *p * scale
+            } else {
+                Vector::new(p.x * scale, p.y, p.z * scale)
+            };
+        }
+    }
+    Some((points, tris))
+}
+
 impl WorldMesh {
     /// Faces in the mesh.
     pub fn faces(&self) -> usize {
@@ -93,36 +130,9 @@ impl WorldMesh {
 
     /// Appends one primitive at a world pose.
     fn push_primitive(&mut self, shape: &SharedShape, pose: &Pose, class: Class, instance: u32, tolerance_m: f32) {
-        let radius = curvature_radius(shape);
-        // Inscribed, a face lies up to `depth` inside the surface: the sagitta `s` for the
-        // chords of cylinders and cones, about `2 s` at the middle of a ball's faces (curved
-        // both ways). Segments for a depth of twice the tolerance, then the vertices moved out
-        // by half the depth, so the faces straddle the surface within the tolerance either way
-        // (capsules, only the walkers, stay inscribed with a depth of the tolerance).
-        let (capsule, ball) = (shape.as_capsule().is_some(), shape.as_ball().is_some());
-        let sagitta_m = if capsule {
-            tolerance_m * 0.5
-        } else if ball {
-            tolerance_m
-        } else {
-            2.0 * tolerance_m
-        };
-        let segments = segments_for(radius, sagitta_m);
-        let Some((mut points, tris)) = primitive_trimesh(shape, segments) else {
+        let Some((points, tris)) = tessellate(shape, tolerance_m) else {
             return;
         };
-        if radius > 0.0 && !capsule {
-            let s = 1.0 - (std::f32::consts::PI / segments as f32).cos();
-            let scale = 1.0 + if ball { s } else { 0.5 * s };
-            for p in &mut points {
-                // Balls about their centre; cylinders and cones across their axis (local y).
-                *p = if ball {
-                    *p * scale
-                } else {
-                    Vector::new(p.x * scale, p.y, p.z * scale)
-                };
-            }
-        }
         let base = self.positions.len() as u32;
         self.positions.extend(points.iter().map(|p| (*pose * *p).to_array()));
         for t in tris {

@@ -7,7 +7,7 @@ use parry3d::shape::SharedShape;
 
 use crate::class::Class;
 use crate::world::generate::World;
-use crate::world::mesh::primitive_trimesh;
+use crate::world::mesh::tessellate;
 use crate::world::object::{Object, ObjectKind};
 
 /// A vertex: world position, normal, class (low byte) and material (second byte).
@@ -110,9 +110,10 @@ fn part_material(kind: ObjectKind, part: usize, shape: &SharedShape) -> u32 {
     }
 }
 
-/// Triangles of one primitive, world frame (un-indexed: every face has its own vertices).
-fn primitive_triangles(shape: &SharedShape, pose: &Pose, packed: u32, detail: u32, out: &mut Vec<Vertex>) {
-    let Some((points, tris)) = primitive_trimesh(shape, 2 * detail) else {
+/// Triangles of one primitive within `tolerance_m` of its surface, world frame (un-indexed:
+/// every face has its own vertices).
+fn primitive_triangles(shape: &SharedShape, pose: &Pose, packed: u32, tolerance_m: f32, out: &mut Vec<Vertex>) {
+    let Some((points, tris)) = tessellate(shape, tolerance_m) else {
         return;
     };
     // Smooth normals for round shapes (from the shape's centre), flat for boxes and hulls.
@@ -135,47 +136,79 @@ fn primitive_triangles(shape: &SharedShape, pose: &Pose, packed: u32, detail: u3
     }
 }
 
-/// Appends the triangles of an object at a pose.
-pub fn object_triangles(object: &Object, pose: &Pose, detail: u32, out: &mut Vec<Vertex>) {
+/// Appends the triangles of an object at a pose, every face within `tolerance_m` of the
+/// object's true surface (the one the LiDAR's rays meet).
+pub fn object_triangles(object: &Object, pose: &Pose, tolerance_m: f32, out: &mut Vec<Vertex>) {
     let class = object.class();
     match object.shape.as_compound() {
         Some(compound) => {
             for (k, (part_pose, part)) in compound.shapes().iter().enumerate() {
                 let packed = pack(class, part_material(object.kind, k, part));
-                primitive_triangles(part, &(*pose * *part_pose), packed, detail, out);
+                primitive_triangles(part, &(*pose * *part_pose), packed, tolerance_m, out);
             }
         }
         None => primitive_triangles(
             &object.shape,
             pose,
             pack(class, part_material(object.kind, 0, &object.shape)),
-            detail,
+            tolerance_m,
             out,
         ),
     }
 }
 
-/// Static triangles of one tile at two levels of detail, and the tile's bounding box.
+/// Static triangles of one tile at each level of detail of [`OBJECT_LOD_FROM_M`], and the
+/// tile's bounding box.
 #[derive(Clone, Copy, Debug)]
 pub struct Tile {
     pub min: [f32; 3],
     pub max: [f32; 3],
-    /// (first vertex, vertex count) of the fine and the coarse tessellation.
-    pub fine: (u32, u32),
-    pub coarse: (u32, u32),
+    /// (first vertex, vertex count) of each level's tessellation, finest first.
+    pub levels: [(u32, u32); OBJECT_LODS],
 }
 
-/// Tessellation detail of objects near the camera and beyond `COARSE_FROM_M`.
-pub const FINE_DETAIL: u32 = 6;
-pub const COARSE_DETAIL: u32 = 3;
-/// Distance from which object tiles are drawn coarse, metres.
-pub const COARSE_FROM_M: f32 = 35.0;
+impl Tile {
+    /// The tessellation to draw at `distance_m` from the camera (the distance to the tile's box).
+    pub fn level_at(&self, distance_m: f32) -> (u32, u32) {
+        let level = OBJECT_LOD_FROM_M
+            .iter()
+            .rposition(|&from| distance_m >= from)
+            .unwrap_or(0);
+        self.levels[level]
+    }
+
+    /// The coarsest tessellation (shadows: an outline needs less than a surface).
+    pub fn coarsest(&self) -> (u32, u32) {
+        self.levels[OBJECT_LODS - 1]
+    }
+}
+
+/// Levels of detail of the static objects.
+pub const OBJECT_LODS: usize = 6;
+/// Distance to a tile's box from which each level is drawn, metres; a level is tessellated so
+/// that its silhouette stays within [`SILHOUETTE_TOLERANCE_PX`] of the true surface's from its
+/// first distance on (from [`NEAREST_LOD_M`] for the first level). Without that the camera drew
+/// a coarser world than the LiDAR hit: with a fixed 6 and 12 segments around, a crown 50 m away
+/// lost up to a metre of its outline, and 1% of a scan's returns (crowns beyond 35 m mostly)
+/// projected onto sky pixels, which the pseudo-labels then counted as `void` votes.
+pub const OBJECT_LOD_FROM_M: [f32; OBJECT_LODS] = [0.0, 16.0, 32.0, 64.0, 128.0, 256.0];
+/// The distance the first level is tessellated for, metres: closer objects are drawn with its
+/// tessellation (a few, so few triangles; their error in pixels grows as they come nearer).
+pub const NEAREST_LOD_M: f32 = 8.0;
+/// Largest distance of a drawn surface from the true one, pixels, at each level's first distance.
+pub const SILHOUETTE_TOLERANCE_PX: f32 = 0.5;
+
+/// Tolerance of tessellation in metres for drawing at `distance_m` with focal length `fx_px`.
+pub fn tolerance_at(distance_m: f32, fx_px: f32) -> f32 {
+    SILHOUETTE_TOLERANCE_PX * distance_m.max(NEAREST_LOD_M) / fx_px.max(1.0)
+}
 
 /// Side of a static-object tile, metres.
 pub const OBJECT_TILE_M: f32 = 16.0;
 
-/// Every static object tessellated once, grouped into square tiles for culling.
-pub fn static_tiles(world: &World) -> (Vec<Vertex>, Vec<Tile>) {
+/// Every static object tessellated once per level of detail for a camera of focal length
+/// `fx_px`, grouped into square tiles for culling.
+pub fn static_tiles(world: &World, fx_px: f32) -> (Vec<Vertex>, Vec<Tile>) {
     let (lo, hi) = world.grid.bounds();
     let nx = (((hi[0] - lo[0]) / OBJECT_TILE_M).ceil() as usize).max(1);
     let ny = (((hi[1] - lo[1]) / OBJECT_TILE_M).ceil() as usize).max(1);
@@ -192,12 +225,12 @@ pub fn static_tiles(world: &World) -> (Vec<Vertex>, Vec<Tile>) {
         if bucket.is_empty() {
             continue;
         }
-        let mut ranges = [(0u32, 0u32); 2];
-        for (level, detail) in [FINE_DETAIL, COARSE_DETAIL].into_iter().enumerate() {
+        let mut ranges = [(0u32, 0u32); OBJECT_LODS];
+        for (level, from) in OBJECT_LOD_FROM_M.into_iter().enumerate() {
             let first = vertices.len();
             for &k in &bucket {
                 let o = &world.objects[k];
-                object_triangles(o, &o.world_from_object, detail, &mut vertices);
+                object_triangles(o, &o.world_from_object, tolerance_at(from, fx_px), &mut vertices);
             }
             ranges[level] = (first as u32, (vertices.len() - first) as u32);
         }
@@ -211,8 +244,7 @@ pub fn static_tiles(world: &World) -> (Vec<Vertex>, Vec<Tile>) {
         tiles.push(Tile {
             min,
             max,
-            fine: ranges[0],
-            coarse: ranges[1],
+            levels: ranges,
         });
     }
     (vertices, tiles)

@@ -14,8 +14,7 @@ use crate::sensor::camera::gpu::{
 };
 use crate::sensor::camera::light::{Exposure, Look, SkyLight, develop_with};
 use crate::sensor::camera::mesh::{
-    COARSE_FROM_M, FINE_DETAIL, Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles,
-    terrain_vertices,
+    Tile, Vertex, box_visible, frustum_planes, object_triangles, static_tiles, terrain_vertices, tolerance_at,
 };
 use crate::sensor::camera::model::CameraModel;
 use crate::world::generate::World;
@@ -136,7 +135,7 @@ impl CameraRenderer {
         let bindings = frame_bindings(&device, &queue, world);
         let pipelines = pipelines(&device, &bindings);
 
-        let (static_vertices, tiles) = static_tiles(world);
+        let (static_vertices, tiles) = static_tiles(world, model.fx_px);
         let static_buffer = (!static_vertices.is_empty()).then(|| {
             device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some("static objects"),
@@ -372,7 +371,14 @@ impl CameraRenderer {
         let actors_from = indices.len() as u32;
         for (k, actor) in world.actors.iter().enumerate() {
             let first = scratch.len() as u32;
-            object_triangles(&actor.object, &world.actor_pose(k, t_s), FINE_DETAIL, &mut scratch);
+            let pose = world.actor_pose(k, t_s);
+            let distance = (pose.translation - cam).length();
+            object_triangles(
+                &actor.object,
+                &pose,
+                tolerance_at(distance, self.model.fx_px),
+                &mut scratch,
+            );
             indices.extend(first..scratch.len() as u32);
         }
         if scratch.len() > self.dynamic_capacity {
@@ -465,7 +471,7 @@ impl CameraRenderer {
                 // The coarse tessellation: a shadow's outline needs less than the object's
                 // surface (the normal offset of the lookup and the depth bias cover the
                 // difference), and llvmpipe's cost of the pass is in its triangles.
-                let (first, count) = tile.coarse;
+                let (first, count) = tile.coarsest();
                 pass.draw(first..first + count, 0..1);
                 self.stats.shadow_triangles += count as usize / 3;
             }
@@ -524,7 +530,7 @@ impl CameraRenderer {
             visible.sort_by(|a, b| a.0.total_cmp(&b.0));
             pass.set_vertex_buffer(0, buffer.slice(..));
             for (d, tile) in visible {
-                let (first, count) = if d < COARSE_FROM_M { tile.fine } else { tile.coarse };
+                let (first, count) = tile.level_at(d);
                 pass.draw(first..first + count, 0..1);
                 self.stats.static_triangles += count as usize / 3;
             }

@@ -79,6 +79,17 @@ impl LidarModel {
         std::f32::consts::PI - std::f32::consts::TAU * column as f32 / self.columns as f32
     }
 
+    /// When the sweep looks along `direction` (LiDAR frame; its azimuth only), seconds after
+    /// the scan's start: the time a camera looking that way is triggered, as rigs that sync a
+    /// camera to a spinning LiDAR do (nuScenes fires each camera as the top LiDAR sweeps across
+    /// the middle of its field of view).
+    pub fn time_facing_s(&self, direction: Vector) -> f32 {
+        let az = direction.y.atan2(direction.x);
+        // azimuth = pi - tau * column / columns, so column = (pi - azimuth) / tau * columns.
+        let turns = (std::f32::consts::PI - az) / std::f32::consts::TAU;
+        turns.rem_euclid(1.0) / self.rotation_hz
+    }
+
     /// Time of a column after the scan's start, seconds.
     pub fn column_time_s(&self, column: usize) -> f32 {
         column as f32 / (self.columns as f32 * self.rotation_hz)
@@ -217,5 +228,20 @@ mod tests {
         assert_eq!(wet.reflectance(Class::Tree), dry.reflectance(Class::Tree));
         assert_eq!(wet.reflectance(Class::Puddle), dry.reflectance(Class::Puddle));
         assert_eq!(dry.clone().with_wetness(3.0).wetness, 1.0);
+    }
+
+    #[test]
+    fn the_sweep_faces_ahead_half_a_turn_after_it_starts() {
+        let m = LidarModel::from_spec(&LidarSpec::default(), 10.0);
+        let at = |x: f32, y: f32| m.time_facing_s(Vector::new(x, y, 0.3));
+        // Column 0 looks backwards; clockwise seen from above: left, ahead, right.
+        assert!(at(-1.0, 0.0) < 1e-6 || (at(-1.0, 0.0) - 0.1).abs() < 1e-6);
+        assert!((at(0.0, 1.0) - 0.025).abs() < 1e-6);
+        assert!((at(1.0, 0.0) - 0.05).abs() < 1e-6);
+        assert!((at(0.0, -1.0) - 0.075).abs() < 1e-6);
+        // The column of that time looks that way.
+        let column = (at(1.0, 0.0) * m.rotation_hz * m.columns as f32).round() as usize;
+        assert!(m.azimuth_rad(column).abs() < 1e-6);
+        assert!((m.column_time_s(column) - at(1.0, 0.0)).abs() < 1e-6);
     }
 }
