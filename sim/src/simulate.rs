@@ -26,9 +26,6 @@ pub struct Simulator<'w> {
     /// Wall time of the last [`Simulator::frame`]: LiDAR, camera, BEV truth, milliseconds
     /// (the camera's overlaps the other two).
     pub last_times_ms: [f64; 3],
-    /// When the camera is exposed, seconds after a scan's start: as the sweep crosses its
-    /// optical axis ([`LidarModel::time_facing_s`]).
-    pub camera_delay_s: f64,
 }
 
 impl<'w> Simulator<'w> {
@@ -37,7 +34,6 @@ impl<'w> Simulator<'w> {
         let lidar =
             LidarModel::from_spec(&spec.sensors.lidar, spec.drive.frame_rate_hz).with_wetness(spec.weather.wetness);
         let camera = CameraModel::from_spec(&spec.sensors.camera);
-        let camera_delay_s = lidar.time_facing_s(camera.lidar_from_optical.rotation * Vector::Z) as f64;
         let renderer = CameraRenderer::new(world, &camera, &Look::from_spec(spec))?;
         Ok(Simulator {
             world,
@@ -47,8 +43,14 @@ impl<'w> Simulator<'w> {
             renderer,
             spec: spec.clone(),
             last_times_ms: [0.0; 3],
-            camera_delay_s,
         })
+    }
+
+    /// When the camera is exposed, seconds after a scan's start: as the sweep crosses its
+    /// optical axis ([`LidarModel::time_facing_s`]).
+    pub fn camera_delay_s(&self) -> f64 {
+        self.lidar
+            .time_facing_s(self.camera.lidar_from_optical.rotation * Vector::Z) as f64
     }
 
     /// The adapter the camera renders on.
@@ -74,6 +76,13 @@ impl<'w> Simulator<'w> {
         let pose_at = |t: f64| drive.world_from_base_at(t) * base_from_lidar;
         let seed = crate::rng::mix(crate::rng::mix(self.world.spec.seed, 0x5CA9 + sequence), index as u64);
         let ms = |since: std::time::Instant| since.elapsed().as_secs_f64() * 1e3;
+        // The camera is exposed as the sweep crosses its optical axis, from the pose of then:
+        // the returns it sees are then within a few milliseconds of it (the LiDAR frame of
+        // each column is the pose at the column's own time), as on a synchronised rig; exposed
+        // at the scan's start instead, half a turn (50 ms at 10 Hz) of the vehicle's motion
+        // lay between them, and the returns missed the edges they were cast at by pixels.
+        let camera_t = poses.stamp_s + self.camera_delay_s();
+        let camera_pose = pose_at(camera_t);
         // The camera renders while the LiDAR casts and the truth is rasterised: each is a
         // function of the world and the frame's poses alone, so the frame is the same bit for
         // bit; the renderer's serial stretches (submission, binning, readback) leave a core
@@ -81,13 +90,6 @@ impl<'w> Simulator<'w> {
         let (world, lidar, grid) = (self.world, &self.lidar, &self.grid);
         let renderer = &mut self.renderer;
         let exposure = Exposure::for_sequence(&self.spec, sequence);
-        // The camera is exposed as the sweep crosses its optical axis, from the pose of then:
-        // the returns it sees are then within a few milliseconds of it (the LiDAR frame of
-        // each column is the pose at the column's own time), as on a synchronised rig; exposed
-        // at the scan's start instead, half a turn (50 ms at 10 Hz) of the vehicle's motion
-        // lay between them, and the returns missed the edges they were cast at by pixels.
-        let camera_t = poses.stamp_s + self.camera_delay_s;
-        let camera_pose = pose_at(camera_t);
         // The render on a thread of its own (it mostly waits for llvmpipe's threads), the
         // caster on the whole rayon pool.
         let ((scan, labels, lidar_ms, truth_ms), (image, camera_ms)) = std::thread::scope(|s| {
