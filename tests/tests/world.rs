@@ -257,6 +257,45 @@ fn a_ray_hit_carries_the_object_label() {
     assert_eq!((hit.class, hit.instance_id), (Class::Grass, 0));
 }
 
+#[test]
+fn the_world_truth_is_the_top_surface_within_reach() {
+    use sim::world::generate::TRUTH_REACH_M;
+    let mut world = World::generate(&flat_spec());
+    let ball = |id: u32, x: f32, z: f32, r: f32| Object {
+        instance_id: id,
+        kind: ObjectKind::Tree,
+        world_from_object: Pose::from_translation(Vector::new(x, 0.0, z)),
+        shape: SharedShape::ball(r),
+        footprint_radius_m: r,
+    };
+    // On flat ground at z = 0: a crown wholly above the reach (6.9 m), one through it, one
+    // below it.
+    world.insert_objects(vec![
+        ball(1, -10.0, 10.0, 2.0),
+        ball(2, 0.0, 7.5, 1.0),
+        ball(3, 10.0, 3.0, 1.0),
+    ]);
+    let at = |x: f32, y: f32| {
+        let (ix, iy) = world.grid.nearest(x, y).expect("inside");
+        let i = world.grid.index(ix, iy);
+        (world.class_map[i], world.top_m[i])
+    };
+    // Under the high crown: the ground.
+    assert_eq!(at(-10.0, 0.0), (Class::Grass, 0.0));
+    // Through the ceiling: the crown, at the ceiling (its top is 8.5 m up).
+    let (class, top) = at(0.0, 0.0);
+    assert_eq!(class, Class::Tree);
+    assert!((top - TRUTH_REACH_M).abs() < 1e-4, "{top}");
+    // 0.75 m off the axis the ball's underside is 6.84 m up: in reach; 0.95 m off, 7.19 m: out
+    // of it.
+    assert_eq!(at(0.0, 0.75).0, Class::Tree);
+    assert_eq!(at(0.0, 0.95).0, Class::Grass);
+    // Below the ceiling: its top surface, 4 m up.
+    let (class, top) = at(10.0, 0.0);
+    assert_eq!(class, Class::Tree);
+    assert!((top - 4.0).abs() < 1e-3, "{top}");
+}
+
 fn flat_spec() -> sim::scenario::spec::WorldSpec {
     tests::flat_empty_spec(40.0, 0.05).world
 }

@@ -116,7 +116,8 @@ pub struct TrainConfig {
     pub min_improvement: f64,
     /// No early stop before this step: in the first steps BatchNorm's running statistics
     /// (momentum 0.1) trail weights that move fast, so the validation loss (taken with
-    /// them) can rise while the network learns.
+    /// them) can rise while the network learns; and under a decaying schedule a loss flat at a
+    /// high rate is the noise floor of that rate, not the network's plateau.
     pub min_steps: usize,
     /// Training batches whose statistics replace BatchNorm's running ones (their plain mean)
     /// before every validation and at the end: "precise BN" (Wu and Johnson, 2021). The
@@ -154,8 +155,11 @@ impl TrainConfig {
     /// Sized for 2 cores: batch [`FAST_BATCH`] (2), a higher peak (5e-3: on the default
     /// scenario at batch 8, 145 steps reached a validation loss of 0.94 at 1e-3, 0.77 at 2e-3,
     /// 0.73 at 3e-3 and 0.67 at 5e-3) with 5% warm-up and a cosine to 5%,
-    /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement once half
-    /// the budget is spent.
+    /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement once 70% of
+    /// the budget is spent: where the cosine has come down to a quarter of the peak, and where
+    /// the plateau test of [`plateaued`] looks. (From half the budget, at 56% of the peak, one
+    /// of the default run's UFO seeds stopped at 495 of 912 steps with a validation loss of
+    /// 0.909 against 0.817-0.819 for the two that went on, and counted as flattened.)
     ///
     /// Why batch 2 and not the paper's 8: at the same frames seen (640, default scenario, every
     /// 3rd frame, seed 7, one sitting) the validation loss reached 0.749 at batch 8 (80 steps,
@@ -175,7 +179,7 @@ impl TrainConfig {
             checkpoint_every: (steps / 10).max(1),
             validate_every: (steps / 20).max(1),
             patience: Some(5),
-            min_steps: steps / 2,
+            min_steps: steps * 7 / 10,
             ..TrainConfig::paper(8)
         }
     }

@@ -23,6 +23,13 @@ use crate::world::puddle;
 use crate::world::road::{self, Road, RoadField};
 use crate::world::terrain::{self, ROAD_BLEND_M};
 
+/// How high above the ground the exact world truth looks for the top surface of a cell:
+/// 6.9 m, the top of the paper's height crop (5 m above the LiDAR) for the default 1.9 m mount,
+/// where the terrain crop ends too. What hangs higher (the crowns of tall trees) is out of the
+/// vehicle's reach and out of every method's input, so the truth gives what lies below it:
+/// the ground under a high crown, a crown that reaches down through that height.
+pub const TRUTH_REACH_M: f32 = 6.9;
+
 /// Where a ray's walk through a column's candidates stands: the nearest object hit so far
 /// (primitive and normal) and its distance (or the limit), and the next candidate to test.
 struct CandidateWalk {
@@ -54,9 +61,10 @@ pub struct World {
     pub heights: Vec<f32>,
     /// Ground material per sample.
     pub ground: Vec<Class>,
-    /// Class of the top surface per sample: ground, or the static object above it.
+    /// Class of the top surface within reach per sample: the ground, or the static object
+    /// above it whose surface is at most [`TRUTH_REACH_M`] above the ground.
     pub class_map: Vec<Class>,
-    /// Height of the top surface per sample, metres.
+    /// Height of that surface per sample, metres.
     pub top_m: Vec<f32>,
     /// Water level of puddle samples, metres (0 elsewhere).
     pub water_level_m: Vec<f32>,
@@ -184,8 +192,8 @@ impl World {
         world
     }
 
-    /// Adds objects: stamps their top surfaces into the class map and rebuilds the ray-cast
-    /// hierarchy. Instance ids must be unique.
+    /// Adds objects: stamps their top surfaces within reach ([`TRUTH_REACH_M`]) into the
+    /// class map and rebuilds the ray-cast hierarchy. Instance ids must be unique.
     pub fn insert_objects(&mut self, objects: Vec<Object>) {
         let grid = self.grid;
         // Rows touched by each object, so rows can be stamped in parallel, objects in order.
@@ -205,6 +213,7 @@ impl World {
             }
         }
         let objects = &self.objects;
+        let ground = &self.heights;
         self.class_map
             .par_chunks_mut(grid.nx)
             .zip(self.top_m.par_chunks_mut(grid.nx))
@@ -220,9 +229,13 @@ impl World {
                     };
                     for ix in xs {
                         let [x, y] = grid.position(ix, iy);
-                        let ray = Ray::new(Vector::new(x, y, aabb.maxs.z + 1.0), Vector::NEG_Z);
+                        // Down from the ceiling of reach (or from above the object, if lower):
+                        // a solid cast that starts inside the object hits at once, so an
+                        // object through the ceiling counts at the ceiling.
+                        let start = (aabb.maxs.z + 1.0).min(ground[grid.index(ix, iy)] + TRUTH_REACH_M);
+                        let ray = Ray::new(Vector::new(x, y, start), Vector::NEG_Z);
                         if let Some(t) = o.shape.cast_ray(&o.world_from_object, &ray, f32::MAX, true) {
-                            let z = aabb.maxs.z + 1.0 - t;
+                            let z = start - t;
                             if z > tops[ix] {
                                 tops[ix] = z;
                                 classes[ix] = o.class();
