@@ -179,7 +179,7 @@ impl TrainConfig {
             checkpoint_every: (steps / 10).max(1),
             validate_every: (steps / 20).max(1),
             patience: Some(5),
-            min_steps: steps * 7 / 10,
+            min_steps: plateau_window_start(steps),
             ..TrainConfig::paper(8)
         }
     }
@@ -391,6 +391,12 @@ pub struct TrainReport {
     pub frames_per_s: f64,
 }
 
+/// The step from which a run of `total` steps is in its last 30%: where the plateau test of
+/// [`plateaued`] looks for a gain, and where [`TrainConfig::fast`] allows an early stop.
+pub fn plateau_window_start(total: usize) -> usize {
+    (total as f64 * 0.7) as usize
+}
+
 /// The plateau test of [`TrainReport::plateaued`] on a validation curve of a run of `total` steps.
 pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -> bool {
     if stopped_early {
@@ -399,7 +405,7 @@ pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -
     if validation.len() < 4 {
         return false;
     }
-    let cut = (total as f64 * 0.7) as usize;
+    let cut = plateau_window_start(total);
     let early = validation
         .iter()
         .filter(|v| v.step <= cut)

@@ -213,7 +213,7 @@ impl World {
             }
         }
         let objects = &self.objects;
-        let ground = &self.heights;
+        let heights = &self.heights;
         self.class_map
             .par_chunks_mut(grid.nx)
             .zip(self.top_m.par_chunks_mut(grid.nx))
@@ -232,7 +232,7 @@ impl World {
                         // Down from the ceiling of reach (or from above the object, if lower):
                         // a solid cast that starts inside the object hits at once, so an
                         // object through the ceiling counts at the ceiling.
-                        let start = (aabb.maxs.z + 1.0).min(ground[grid.index(ix, iy)] + TRUTH_REACH_M);
+                        let start = (aabb.maxs.z + 1.0).min(heights[grid.index(ix, iy)] + TRUTH_REACH_M);
                         let ray = Ray::new(Vector::new(x, y, start), Vector::NEG_Z);
                         if let Some(t) = o.shape.cast_ray(&o.world_from_object, &ray, f32::MAX, true) {
                             let z = start - t;
