@@ -495,7 +495,7 @@ fn the_engine_gives_the_reference_logits_after_training() {
 
 #[test]
 fn validation_keeps_the_best_weights_and_stops_on_a_plateau() {
-    use ufo::train::validation_loss;
+    use ufo::train::{Keep, validate};
     let net = ci_net(Variant::LidarOnly);
     let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
     let held_out: Vec<TrainSample> = (4..6).map(|f| synthetic_sample(&net, f)).collect();
@@ -506,28 +506,55 @@ fn validation_keeps_the_best_weights_and_stops_on_a_plateau() {
         learning_rate: 2e-2,
         ..TrainConfig::tiny(60)
     };
-    let (model, report) = train(&net, &cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
-    assert!(!report.validation.is_empty());
-    let best = report.best_step.expect("a best step");
-    let best_loss = report
-        .validation
-        .iter()
-        .find(|v| v.step == best)
-        .expect("best validation")
-        .loss;
-    assert!(
-        report.validation.iter().all(|v| v.loss >= best_loss),
-        "the best is the minimum"
-    );
-    // The returned network is the best one: its validation loss is the recorded best.
-    let again = validation_loss(&model, &net, &cfg, &held_out);
-    assert!(
-        (again - best_loss).abs() < 1e-4 * best_loss.max(1.0),
-        "{again} vs {best_loss}"
-    );
-    if report.stopped_early {
-        assert!(report.steps < 60 && report.plateaued);
+    let mut curves = Vec::new();
+    for keep in [Keep::Loss, Keep::MeanIou] {
+        let cfg = TrainConfig { keep, ..cfg.clone() };
+        let (model, report) = train(&net, &cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
+        assert!(!report.validation.is_empty());
+        let best = report.best_step.expect("a best step");
+        let kept = *report
+            .validation
+            .iter()
+            .find(|v| v.step == best)
+            .expect("best validation");
+        let miou = |v: &ufo::train::Validation| v.mean_iou.expect("a validation mIoU");
+        match keep {
+            Keep::Loss => assert!(
+                report.validation.iter().all(|v| v.loss >= kept.loss),
+                "{keep:?}: the kept loss is the minimum"
+            ),
+            Keep::MeanIou => assert!(
+                report.validation.iter().all(|v| miou(v) <= miou(&kept)),
+                "{keep:?}: the kept mIoU is the maximum"
+            ),
+        }
+        // The returned network is the kept one: its validation is the recorded one.
+        let (loss, confusion) = validate(&model, &net, &cfg, &held_out);
+        assert!(
+            (loss - kept.loss).abs() < 1e-4 * kept.loss.max(1.0),
+            "{keep:?}: {loss} vs {}",
+            kept.loss
+        );
+        let again = confusion.mean_iou().expect("scored cells") as f32;
+        assert!(
+            (again - miou(&kept)).abs() < 1e-3,
+            "{keep:?}: {again} vs {}",
+            miou(&kept)
+        );
+        // Every labelled held-out cell is scored once.
+        let labelled = held_out
+            .iter()
+            .flat_map(|s| &s.labels)
+            .filter(|&&l| l != UNKNOWN_LABEL)
+            .count();
+        assert_eq!(confusion.total(), labelled as u64);
+        if report.stopped_early {
+            assert!(report.steps < 60 && report.plateaued);
+        }
+        curves.push(report.validation.clone());
     }
+    // What is kept does not change the run: the same validations, the same stop.
+    assert_eq!(curves[0], curves[1]);
 }
 
 #[test]

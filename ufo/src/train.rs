@@ -25,9 +25,10 @@ use serde::{Deserialize, Serialize};
 use sim::rng::mix_unincremented as mix;
 use sim::{Class, UNKNOWN_LABEL};
 
+use crate::metrics::ConfusionMatrix;
 use crate::nn::engine::layers::with_momentum_at_least;
 use crate::nn::engine::profile;
-use crate::nn::fusion::{FusionNet, Geometry, NetConfig};
+use crate::nn::fusion::{FusionNet, Geometry, NetConfig, classes_of};
 use crate::voxel::{Augment, ScanInput, Voxels, voxelise};
 
 /// One training frame: a scan with its image features, and the BEV pseudo-labels of its
@@ -111,8 +112,15 @@ pub struct TrainConfig {
     /// Steps between validations (0: none).
     pub validate_every: usize,
     /// Early stop after this many validations without a relative improvement of
-    /// `min_improvement` of the best validation loss (none: run every step).
+    /// `min_improvement` of either the best validation loss or the best validation mIoU (none:
+    /// run every step). The loss alone stops networks whose mIoU still climbs: on the default
+    /// run one LiDAR-only seed stopped at 675 of 912 steps at 32.2 validation mIoU, its
+    /// loss flat within its noise (1.16-1.27), where the seeds that went on reached 34.6-35.7.
     pub patience: Option<usize>,
+    /// Whose weights the run returns: the validation of the lowest loss or of the highest
+    /// mIoU. Absent in configurations written before it existed: the loss.
+    #[serde(default)]
+    pub keep: Keep,
     pub min_improvement: f64,
     /// No early stop before this step: in the first steps BatchNorm's running statistics
     /// (momentum 0.1) trail weights that move fast, so the validation loss (taken with
@@ -130,7 +138,8 @@ pub struct TrainConfig {
 
 impl TrainConfig {
     /// The paper's: Adam 3e-4 at a constant rate, batch 8, 30 epochs over `frames`,
-    /// augmentations on; validated every epoch, no early stop.
+    /// augmentations on; validated every epoch, no early stop. The paper does not say which
+    /// weights it reports: the validation of the highest mIoU here, the score of its tables.
     pub fn paper(frames: usize) -> TrainConfig {
         let epoch = frames.div_ceil(8).max(1);
         TrainConfig {
@@ -146,6 +155,7 @@ impl TrainConfig {
             checkpoint_every: epoch,
             validate_every: epoch,
             patience: None,
+            keep: Keep::MeanIou,
             min_improvement: 0.01,
             min_steps: 0,
             precise_bn_batches: 4,
@@ -155,9 +165,9 @@ impl TrainConfig {
     /// Sized for 2 cores: batch [`FAST_BATCH`] (2), a higher peak (5e-3: on the default
     /// scenario at batch 8, 145 steps reached a validation loss of 0.94 at 1e-3, 0.77 at 2e-3,
     /// 0.73 at 3e-3 and 0.67 at 5e-3) with 5% warm-up and a cosine to 5%,
-    /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement once 70% of
-    /// the budget is spent: where the cosine has come down to a quarter of the peak, and where
-    /// the plateau test of [`plateaued`] looks. (From half the budget, at 56% of the peak, one
+    /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement of the loss
+    /// or of the mIoU once 70% of the budget is spent: where the cosine has come down to a
+    /// quarter of the peak, and where the plateau test of [`plateaued`] looks. (From half the budget, at 56% of the peak, one
     /// of the default run's UFO seeds stopped at 495 of 912 steps with a validation loss of
     /// 0.909 against 0.817-0.819 for the two that went on, and counted as flattened.)
     ///
@@ -361,13 +371,33 @@ pub struct StepReport {
     pub frames_per_s: f64,
     /// The last validation loss, if any yet.
     pub validation_loss: Option<f32>,
+    /// The last validation mIoU (a fraction), if any yet.
+    pub validation_mean_iou: Option<f32>,
 }
 
-/// One validation: the mean loss over the held-out frames after `step` steps.
+/// One validation after `step` steps: the mean loss over the held-out frames, and the mIoU
+/// of the network's classes against their labels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Validation {
     pub step: usize,
     pub loss: f32,
+    /// mIoU over the classes present in the held-out labels or the predictions
+    /// ([`ConfusionMatrix::mean_iou`], the tables' headline), as a fraction; absent in
+    /// reports written before it was recorded.
+    #[serde(default)]
+    pub mean_iou: Option<f32>,
+}
+
+/// Which validation's weights a run keeps ([`TrainConfig::keep`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Keep {
+    /// The lowest validation loss (Eq. 5).
+    #[default]
+    Loss,
+    /// The highest validation mIoU: the score the tables report. Eq. 5's loss is carried by
+    /// the large classes, and mIoU weighs each class the same.
+    MeanIou,
 }
 
 /// The result of a training run.
@@ -380,11 +410,13 @@ pub struct TrainReport {
     /// Training loss per step.
     pub losses: Vec<f32>,
     pub validation: Vec<Validation>,
-    /// The step whose weights were kept (best validation loss), if validated.
+    /// The step whose weights were kept (the best validation by [`TrainConfig::keep`]), if
+    /// validated.
     pub best_step: Option<usize>,
     pub stopped_early: bool,
-    /// Whether the validation loss flattened: an early stop, or less than 2% improvement of
-    /// the best validation loss over the last 30% of the run (at least 4 validations).
+    /// Whether the validation flattened: an early stop, or less than 2% improvement of the
+    /// best validation loss and of the best validation mIoU over the last 30% of the run (at
+    /// least 4 validations).
     pub plateaued: bool,
     pub frames_seen: usize,
     pub wall_s: f64,
@@ -397,7 +429,10 @@ pub fn plateau_window_start(total: usize) -> usize {
     (total as f64 * 0.7) as usize
 }
 
-/// The plateau test of [`TrainReport::plateaued`] on a validation curve of a run of `total` steps.
+/// The plateau test of [`TrainReport::plateaued`] on a validation curve of a run of `total`
+/// steps: the loss's best of the last 30% within 2% of its best before them, and the same for
+/// the mIoU where the validations have one (a network whose loss is flat within its noise
+/// while its mIoU climbs is still learning).
 pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -> bool {
     if stopped_early {
         return true;
@@ -412,7 +447,20 @@ pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -
         .map(|v| v.loss)
         .fold(f32::INFINITY, f32::min);
     let best = validation.iter().map(|v| v.loss).fold(f32::INFINITY, f32::min);
-    early.is_finite() && (early - best) / early.abs().max(1e-9) < 0.02
+    let loss_flat = early.is_finite() && (early - best) / early.abs().max(1e-9) < 0.02;
+    let miou_flat = if validation.iter().all(|v| v.mean_iou.is_some()) {
+        let iou = |v: &Validation| v.mean_iou.unwrap_or(0.0);
+        let early = validation
+            .iter()
+            .filter(|v| v.step <= cut)
+            .map(iou)
+            .fold(f32::NEG_INFINITY, f32::max);
+        let best = validation.iter().map(iou).fold(f32::NEG_INFINITY, f32::max);
+        early.is_finite() && (best - early) / early.abs().max(1e-9) < 0.02
+    } else {
+        true
+    };
+    loss_flat && miou_flat
 }
 
 #[derive(Serialize, Deserialize)]
@@ -587,6 +635,8 @@ pub struct Batch {
     geometry: Geometry,
     /// `[frames, K, H, W]` (see [`loss_targets`]).
     targets: Vec<f32>,
+    /// The frames' labels, `[frames * H * W]` (for the validation's confusion matrix).
+    labels: Vec<u8>,
     labelled: usize,
     frames: usize,
 }
@@ -610,6 +660,7 @@ impl Batch {
             voxels,
             geometry,
             targets,
+            labels: labels.concat(),
             labelled,
             frames: batch.len(),
         }
@@ -707,7 +758,18 @@ fn sync_running_statistics(model: &FusionNet) {
 /// Mean Eq. 5 loss of the network in evaluation mode over `samples` (no augmentation), in
 /// batches of `cfg.batch`.
 pub fn validation_loss(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample]) -> f32 {
-    validation_loss_on(model, net_cfg, &validation_batches(net_cfg, cfg, samples))
+    validate(model, net_cfg, cfg, samples).0
+}
+
+/// [`validation_loss`] and the confusion matrix of the network's classes (argmax) against
+/// the labels of `samples`, on their labelled cells.
+pub fn validate(
+    model: &FusionNet,
+    net_cfg: &NetConfig,
+    cfg: &TrainConfig,
+    samples: &[TrainSample],
+) -> (f32, ConfusionMatrix) {
+    validate_on(model, net_cfg, &validation_batches(net_cfg, cfg, samples))
 }
 
 /// The held-out frames in batches of `cfg.batch`, unaugmented: prepared once per run.
@@ -722,18 +784,20 @@ fn validation_batches(net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSa
         .collect()
 }
 
-/// [`validation_loss`] on prepared batches.
-fn validation_loss_on(model: &FusionNet, net_cfg: &NetConfig, batches: &[Batch]) -> f32 {
+/// [`validate`] on prepared batches.
+fn validate_on(model: &FusionNet, net_cfg: &NetConfig, batches: &[Batch]) -> (f32, ConfusionMatrix) {
     let _timer = profile::Timer::new(|| "train: validation".into());
     let device = Device::flex();
     let (mut sum, mut n) = (0.0f64, 0usize);
+    let mut confusion = ConfusionMatrix::default();
     for b in batches {
         let logits = model.forward(&b.voxels, &b.geometry);
+        confusion.add(&b.labels, &classes_of(logits.clone()));
         let loss = weighted_cross_entropy(logits, b.targets(net_cfg, &device), b.labelled).into_scalar::<f32>();
         sum += loss as f64 * b.labelled as f64;
         n += b.labelled;
     }
-    (sum / n.max(1) as f64) as f32
+    ((sum / n.max(1) as f64) as f32, confusion)
 }
 
 fn weights_bytes<M: ModuleSnapshot>(model: &M) -> Result<Vec<u8>, TrainError> {
@@ -887,26 +951,33 @@ pub fn train(
             step += 1;
             if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
                 // The running statistics are the last batches' mean (bn_momentum).
-                let loss = validation_loss_on(&model.clone().valid(), net_cfg, &held_out);
-                let best_loss = validations
-                    .iter()
-                    .filter(|v| Some(v.step) == best_step)
-                    .map(|v| v.loss)
-                    .next();
-                validations.push(Validation { step, loss });
-                match best_loss {
-                    Some(b) if loss >= b * (1.0 - cfg.min_improvement as f32) => {
-                        since_best += 1;
-                        if loss < b {
-                            best_step = Some(step);
-                            best = Some(weights_bytes(&model)?);
-                        }
-                    }
-                    _ => {
-                        best_step = Some(step);
-                        since_best = 0;
-                        best = Some(weights_bytes(&model)?);
-                    }
+                let (loss, confusion) = validate_on(&model.clone().valid(), net_cfg, &held_out);
+                let mean_iou = confusion.mean_iou().map(|m| m as f32);
+                // A gain of either the loss or the mIoU defers the early stop; the kept weights
+                // follow `cfg.keep`.
+                let best_loss = validations.iter().map(|v| v.loss).reduce(f32::min);
+                let best_iou = validations.iter().filter_map(|v| v.mean_iou).reduce(f32::max);
+                let kept = validations.iter().find(|v| Some(v.step) == best_step);
+                let better = match (kept, cfg.keep) {
+                    (None, _) => true,
+                    (Some(k), Keep::Loss) => loss < k.loss,
+                    (Some(k), Keep::MeanIou) => mean_iou.unwrap_or(0.0) > k.mean_iou.unwrap_or(0.0),
+                };
+                validations.push(Validation { step, loss, mean_iou });
+                let gain = cfg.min_improvement as f32;
+                let loss_gained = best_loss.is_none_or(|b| loss < b * (1.0 - gain));
+                let iou_gained = match (mean_iou, best_iou) {
+                    (Some(m), Some(b)) => m > b * (1.0 + gain),
+                    _ => false,
+                };
+                if loss_gained || iou_gained {
+                    since_best = 0;
+                } else {
+                    since_best += 1;
+                }
+                if better {
+                    best_step = Some(step);
+                    best = Some(weights_bytes(&model)?);
                 }
                 stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && step < total;
             }
@@ -917,6 +988,7 @@ pub fn train(
                 learning_rate: rate,
                 frames_per_s: frames as f64 / t0.elapsed().as_secs_f64().max(1e-9),
                 validation_loss: validations.last().map(|v| v.loss),
+                validation_mean_iou: validations.last().and_then(|v| v.mean_iou),
             });
             if (step % cfg.checkpoint_every.max(1) == 0 || step == total || stopped_early)
                 && let Some(dir) = checkpoints
@@ -1053,7 +1125,11 @@ mod tests {
         let v = |pairs: &[(usize, f32)]| {
             pairs
                 .iter()
-                .map(|&(step, loss)| Validation { step, loss })
+                .map(|&(step, loss)| Validation {
+                    step,
+                    loss,
+                    mean_iou: None,
+                })
                 .collect::<Vec<_>>()
         };
         let flat = v(&[(10, 2.0), (40, 1.2), (70, 1.0), (90, 0.995), (100, 0.99)]);
@@ -1062,6 +1138,19 @@ mod tests {
         assert!(!plateaued(&falling, 100, false));
         assert!(!plateaued(&flat[..3], 100, false), "too few validations");
         assert!(plateaued(&falling, 100, true), "an early stop is a plateau");
+        // A flat loss with the mIoU still climbing (0.40 -> 0.45 is 12.5%) is not a plateau;
+        // 0.40 -> 0.405 (1.25%) is.
+        let with_iou = |ious: [f32; 5]| {
+            flat.iter()
+                .zip(ious)
+                .map(|(v, m)| Validation {
+                    mean_iou: Some(m),
+                    ..*v
+                })
+                .collect::<Vec<_>>()
+        };
+        assert!(!plateaued(&with_iou([0.1, 0.3, 0.40, 0.43, 0.45]), 100, false));
+        assert!(plateaued(&with_iou([0.1, 0.3, 0.40, 0.40, 0.405]), 100, false));
     }
 
     /// Hand-computed: counts 100, 400, 25, 0 (rest 0) have median 100 among the present

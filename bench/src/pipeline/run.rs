@@ -10,6 +10,7 @@ use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, Scenario};
 use ufo::nn::fusion::Variant;
 use ufo::nn::seg2d::SegTrainConfig;
+use ufo::train::Keep;
 
 use crate::options::{RunOptions, Split};
 use crate::pipeline::methods::{self, MethodResult};
@@ -18,6 +19,7 @@ use crate::pipeline::pseudo::{self, SequenceAudit};
 use crate::pipeline::segmenter::{ImageSegmenter, SegmentationReport};
 use crate::pipeline::simulate;
 use crate::pipeline::split::{SplitFrame, load_split};
+use crate::pipeline::train::TrainSummary;
 use crate::report::table::{self, pct, pct_stat};
 use crate::report::{Latency, png};
 
@@ -167,7 +169,7 @@ pub struct RunResult {
     pub converged: bool,
 }
 
-/// The line a report prints when a network's validation loss was still falling.
+/// The line a report prints when a network's validation (loss or mIoU) was still improving.
 pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
     let open: Vec<String> = methods
         .iter()
@@ -180,7 +182,7 @@ pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
         .collect();
     (!open.is_empty()).then(|| {
         format!(
-            "**Not a measurement**: the validation loss of {} was still falling when training ended \
+            "**Not a measurement**: the validation loss or mIoU of {} was still improving when training ended \
              (see the loss curves); give the networks more steps (`--steps`) or frames. The scores below \
              say what this budget gives, not what the method reaches.",
             open.join(", ")
@@ -353,26 +355,39 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
         s.push_str(&format!(" {} {};", m.method, pct_stat(&m.protocol_bias)));
     }
     s.push_str(
-        "\n\nTraining (per seed: steps taken, best validation step, whether the validation loss flattened):\n\n",
+        "\n\nTraining (per seed: steps taken, the validation whose weights were kept, whether the validation's loss and mIoU flattened):\n\n",
     );
     for m in rows {
         for r in &m.seeds {
             let rep = &r.train.report;
             s.push_str(&format!(
-                "- {} seed {}: {} steps ({} frames, {:.1} frames/s), best at {}, {}; [loss curve](models/{}/seed-{}/loss.png)\n",
+                "- {} seed {}: {} steps ({} frames, {:.1} frames/s), kept {}, {}; [loss curve](models/{}/seed-{}/loss.png)\n",
                 m.method,
                 r.seed,
                 rep.steps,
                 rep.frames_seen,
                 rep.frames_per_s,
-                rep.best_step.map_or("n/a".into(), |b| b.to_string()),
-                if rep.plateaued { "flattened" } else { "still falling" },
+                kept_weights(&r.train),
+                if rep.plateaued { "flattened" } else { "still improving" },
                 m.method,
                 r.seed
             ));
         }
     }
     s
+}
+
+/// Which weights a training kept: "step 640 (highest validation mIoU 31.2, loss 0.842)".
+fn kept_weights(t: &TrainSummary) -> String {
+    let rep = &t.report;
+    let Some(v) = rep.validation.iter().find(|v| Some(v.step) == rep.best_step) else {
+        return "the last step (no validation)".into();
+    };
+    let miou = v.mean_iou.map_or("n/a".into(), |m| format!("{:.1}", 100.0 * m));
+    match t.train.keep {
+        Keep::Loss => format!("step {} (lowest validation loss {:.3}, mIoU {miou})", v.step, v.loss),
+        Keep::MeanIou => format!("step {} (highest validation mIoU {miou}, loss {:.3})", v.step, v.loss),
+    }
 }
 
 /// The pseudo-label audit, one row per sequence.

@@ -133,9 +133,12 @@ pub fn train_on(
         None,
         &mut |s| {
             b.set_position(s.step as u64);
-            let val = s
-                .validation_loss
-                .map_or(String::new(), |v| format!(", validation {v:.3}"));
+            let val = s.validation_loss.map_or(String::new(), |v| {
+                let miou = s
+                    .validation_mean_iou
+                    .map_or(String::new(), |m| format!(" (mIoU {:.1})", 100.0 * m));
+                format!(", validation {v:.3}{miou}")
+            });
             b.set_message(format!(
                 "loss {:.3}{val}, lr {:.1e}, {:.1} frames/s",
                 s.loss, s.learning_rate, s.frames_per_s
@@ -162,7 +165,8 @@ pub fn train_on(
     Ok(summary)
 }
 
-/// The training loss (mean of every 10 steps) and the validation loss against the step.
+/// The training loss (mean of every 10 steps), the validation loss and the validation mIoU
+/// (a fraction, on the same axis) against the step.
 pub fn loss_plot(label: &str, r: &TrainReport) -> image::RgbImage {
     let smoothed: Vec<(f64, f64)> = r
         .losses
@@ -176,12 +180,17 @@ pub fn loss_plot(label: &str, r: &TrainReport) -> image::RgbImage {
         })
         .collect();
     let val: Vec<(f64, f64)> = r.validation.iter().map(|v| (v.step as f64, v.loss as f64)).collect();
+    let miou: Vec<(f64, f64)> = r
+        .validation
+        .iter()
+        .filter_map(|v| Some((v.step as f64, v.mean_iou? as f64)))
+        .collect();
     let title = format!(
-        "{label}: loss (Eq. 5){}",
+        "{label}: loss (Eq. 5), validation mIoU{}",
         if r.plateaued {
             ", validation flattened"
         } else {
-            ", validation still falling"
+            ", validation still improving"
         }
     );
     plot::curves(
@@ -197,6 +206,11 @@ pub fn loss_plot(label: &str, r: &TrainReport) -> image::RgbImage {
                 name: "validation (held-out frames)".into(),
                 colour: [214, 39, 40],
                 points: val,
+            },
+            plot::Series {
+                name: "validation mIoU (fraction)".into(),
+                colour: [44, 160, 44],
+                points: miou,
             },
         ],
     )

@@ -618,18 +618,23 @@ impl FusionNet {
     pub fn predict_timed(&self, v: &Voxels, g: &Geometry) -> (Vec<u8>, [f64; 4]) {
         let (logits, mut times) = self.forward_timed(v, g);
         let t = std::time::Instant::now();
-        let classes = logits
-            .argmax(1)
-            .into_data()
-            .convert::<i64>()
-            .try_into_vec::<i64>()
-            .expect("argmax data")
-            .into_iter()
-            .map(|c| c as u8)
-            .collect();
+        let classes = classes_of(logits);
         times[3] += t.elapsed().as_secs_f64() * 1e3;
         (classes, times)
     }
+}
+
+/// The class of each cell of logits `[B, K, H, W]` (their argmax), `[B * H * W]` row-major.
+pub fn classes_of(logits: Tensor<4>) -> Vec<u8> {
+    logits
+        .argmax(1)
+        .into_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .expect("argmax data")
+        .into_iter()
+        .map(|c| c as u8)
+        .collect()
 }
 
 impl Stream {
