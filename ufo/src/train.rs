@@ -441,26 +441,18 @@ pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -
         return false;
     }
     let cut = plateau_window_start(total);
-    let early = validation
-        .iter()
-        .filter(|v| v.step <= cut)
-        .map(|v| v.loss)
-        .fold(f32::INFINITY, f32::min);
-    let best = validation.iter().map(|v| v.loss).fold(f32::INFINITY, f32::min);
-    let loss_flat = early.is_finite() && (early - best) / early.abs().max(1e-9) < 0.02;
-    let miou_flat = if validation.iter().all(|v| v.mean_iou.is_some()) {
-        let iou = |v: &Validation| v.mean_iou.unwrap_or(0.0);
+    // Flat: the best `score` (higher is better) within 2% of its best up to `cut`.
+    let flat = |score: &dyn Fn(&Validation) -> f32| {
         let early = validation
             .iter()
             .filter(|v| v.step <= cut)
-            .map(iou)
+            .map(score)
             .fold(f32::NEG_INFINITY, f32::max);
-        let best = validation.iter().map(iou).fold(f32::NEG_INFINITY, f32::max);
+        let best = validation.iter().map(score).fold(f32::NEG_INFINITY, f32::max);
         early.is_finite() && (best - early) / early.abs().max(1e-9) < 0.02
-    } else {
-        true
     };
-    loss_flat && miou_flat
+    let has_iou = validation.iter().all(|v| v.mean_iou.is_some());
+    flat(&|v| -v.loss) && (!has_iou || flat(&|v| v.mean_iou.unwrap_or(0.0)))
 }
 
 #[derive(Serialize, Deserialize)]
