@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use sim::drive::{Drive, Route, routes};
 use sim::record::mcap::Recorder;
-use sim::scenario::EvalWorld;
+use sim::scenario::{EvalWorld, ScenarioSpec, WorldSpec};
 use sim::simulate::Simulator;
 use sim::{Scenario, World};
 
@@ -25,6 +25,8 @@ pub struct SequenceSummary {
     pub max_path_error_m: f32,
     pub min_wheels_in_contact: usize,
     pub recording: String,
+    /// The seed of the world it drove in.
+    pub world_seed: u64,
 }
 
 /// The run's summary (also `simulate.json`).
@@ -46,27 +48,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     let seq_dir = out.join("sequences");
     std::fs::create_dir_all(&seq_dir).with_context(|| format!("creating {}", seq_dir.display()))?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
-    let start = Instant::now();
-    eprintln!("generating world of scenario '{}'...", scenario.name);
-    let world = World::generate(&spec.world);
-    // The evaluation sequences' own world, unless they drive the training world reversed.
-    let eval_world = match spec.split.eval_world {
-        EvalWorld::Unseen => {
-            eprintln!(
-                "generating the unseen evaluation world (seed {})...",
-                spec.eval_world_spec().seed
-            );
-            Some(World::generate(&spec.eval_world_spec()))
-        }
-        EvalWorld::Reversed => None,
-    };
-    let world_s = start.elapsed().as_secs_f64();
-    let mut sim = Simulator::new(&world, spec)?;
-    let mut eval_sim = match &eval_world {
-        Some(w) => Some(Simulator::new(w, spec)?),
-        None => None,
-    };
-    let plan = plan(spec.split.train_sequences, spec.split.eval_sequences);
+    let plan = plan(spec);
     let total = plan.len() * spec.drive.frames as usize;
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
@@ -75,42 +57,60 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
             .progress_chars("=> "),
     );
     let sense_start = Instant::now();
+    let mut world_s = 0.0;
+    let mut adapter = None;
     let mut sequences = Vec::new();
     let mut times = StageTimes::default();
-    for (seq_index, s) in plan.iter().enumerate() {
-        bar.set_message(s.name.clone());
-        let simulator = match (s.role, eval_sim.as_mut()) {
-            ("eval", Some(e)) => e,
-            _ => &mut sim,
-        };
-        let drive = simulator.drive(s.route, seq_index as u64);
-        let path = seq_dir.join(format!("{}.mcap", s.name));
-        let frames = record(simulator, &drive, seq_index as u64, &path, rellis, &bar, &mut times)?;
-        if rellis {
-            // JPEG camera frames, as the dataset distributes them.
-            let dir = out.join("rellis").join(&s.name);
-            sim::record::rellis::export(&dir, &frames, sim::record::rellis::CameraFormat::Jpeg)?;
+    let indexed: Vec<(usize, &SequencePlan)> = plan.iter().enumerate().collect();
+    // One world in memory at a time: the plan's sequences come in blocks of one world.
+    for block in indexed.chunk_by(|a, b| a.1.world == b.1.world) {
+        let world_plan = &block[0].1.world;
+        let start = Instant::now();
+        bar.suspend(|| eprintln!("generating {} (seed {})...", world_plan.name, world_plan.spec.seed));
+        let world = World::generate(&world_plan.spec);
+        world_s += start.elapsed().as_secs_f64();
+        let mut simulator = Simulator::new(&world, spec)?;
+        adapter.get_or_insert_with(|| simulator.adapter_name().to_string());
+        for &(seq_index, s) in block {
+            bar.set_message(s.name.clone());
+            let drive = simulator.drive(s.route, seq_index as u64);
+            let path = seq_dir.join(format!("{}.mcap", s.name));
+            let frames = record(
+                &mut simulator,
+                &drive,
+                seq_index as u64,
+                &path,
+                rellis,
+                &bar,
+                &mut times,
+            )?;
+            if rellis {
+                // JPEG camera frames, as the dataset distributes them.
+                let dir = out.join("rellis").join(&s.name);
+                sim::record::rellis::export(&dir, &frames, sim::record::rellis::CameraFormat::Jpeg)?;
+            }
+            let length = drive
+                .frames
+                .windows(2)
+                .map(|w| (w[1].exact_world_from_lidar.translation - w[0].exact_world_from_lidar.translation).length())
+                .sum();
+            sequences.push(SequenceSummary {
+                name: s.name.clone(),
+                role: s.role.to_string(),
+                frames: drive.frames.len(),
+                path_length_m: length,
+                max_path_error_m: drive.max_path_error_m,
+                min_wheels_in_contact: drive.min_wheels_in_contact,
+                recording: path.display().to_string(),
+                world_seed: world_plan.spec.seed,
+            });
         }
-        let length = drive
-            .frames
-            .windows(2)
-            .map(|w| (w[1].exact_world_from_lidar.translation - w[0].exact_world_from_lidar.translation).length())
-            .sum();
-        sequences.push(SequenceSummary {
-            name: s.name.clone(),
-            role: s.role.to_string(),
-            frames: drive.frames.len(),
-            path_length_m: length,
-            max_path_error_m: drive.max_path_error_m,
-            min_wheels_in_contact: drive.min_wheels_in_contact,
-            recording: path.display().to_string(),
-        });
     }
     bar.finish_and_clear();
     let sensing_s = sense_start.elapsed().as_secs_f64();
     let summary = SimulateSummary {
         scenario: scenario.name.clone(),
-        adapter: sim.adapter_name().to_string(),
+        adapter: adapter.unwrap_or_default(),
         sequences,
         frames: total,
         sensing_s,
@@ -126,29 +126,70 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     Ok(summary)
 }
 
+/// A world some sequences drive in.
+#[derive(Clone, Debug, PartialEq)]
+struct WorldPlan {
+    /// What the progress line calls it.
+    name: String,
+    spec: WorldSpec,
+}
+
 /// One sequence to drive and record.
+#[derive(Debug)]
 struct SequencePlan {
     name: String,
     role: &'static str,
     route: Route,
+    world: WorldPlan,
 }
 
-/// The sequences of a split: `train_NN` driven forward, `eval_NN` the other way round.
-fn plan(train: u32, eval: u32) -> Vec<SequencePlan> {
-    let (train, eval) = routes(train, eval);
-    let seq = |role: &'static str| {
-        move |(k, route): (usize, &Route)| SequencePlan {
-            name: format!("{role}_{k:02}"),
-            role,
-            route: *route,
-        }
+/// The sequences of a split, in blocks of one world: `train_NN` driven forward, each training
+/// world's block from start points spread over its own loop (`ScenarioSpec::train_world_of`),
+/// then `eval_NN` the other way round, in the unseen evaluation world or in the first training
+/// world. With one training world, the routes of `sim::drive::routes(train, eval)`.
+fn plan(spec: &ScenarioSpec) -> Vec<SequencePlan> {
+    let split = &spec.split;
+    let seeds = spec.train_world_seeds();
+    let world = |k: usize| WorldPlan {
+        name: if seeds.len() == 1 {
+            "the training world".to_string()
+        } else {
+            format!("training world {} of {}", k + 1, seeds.len())
+        },
+        spec: spec.train_world_spec(seeds[k]),
     };
-    train
-        .iter()
-        .enumerate()
-        .map(seq("train"))
-        .chain(eval.iter().enumerate().map(seq("eval")))
-        .collect()
+    let mut out = Vec::new();
+    for w in 0..seeds.len() {
+        let block: Vec<u32> = (0..split.train_sequences)
+            .filter(|&k| spec.train_world_of(k) == w)
+            .collect();
+        let (routes, _) = routes(block.len() as u32, 0);
+        for (&k, route) in block.iter().zip(routes) {
+            out.push(SequencePlan {
+                name: format!("train_{k:02}"),
+                role: "train",
+                route,
+                world: world(w),
+            });
+        }
+    }
+    let eval_world = match split.eval_world {
+        EvalWorld::Unseen => WorldPlan {
+            name: "the unseen evaluation world".into(),
+            spec: spec.eval_world_spec(),
+        },
+        EvalWorld::Reversed => world(0),
+    };
+    let (_, eval) = routes(0, split.eval_sequences);
+    for (k, route) in eval.into_iter().enumerate() {
+        out.push(SequencePlan {
+            name: format!("eval_{k:02}"),
+            role: "eval",
+            route,
+            world: eval_world.clone(),
+        });
+    }
+    out
 }
 
 /// Per-frame times of the simulator's stages, milliseconds.
@@ -213,4 +254,65 @@ fn record(
             .join()
             .map_err(|_| anyhow::anyhow!("the recording thread panicked"))?
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim::Scenario;
+
+    fn summary(plan: &[SequencePlan]) -> Vec<(String, u64, f32, bool)> {
+        plan.iter()
+            .map(|s| {
+                (
+                    s.name.clone(),
+                    s.world.spec.seed,
+                    s.route.start_fraction,
+                    s.route.reversed,
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn one_training_world_keeps_the_routes_of_before() {
+        let spec = Scenario::embedded_default().spec;
+        let plan = plan(&spec);
+        let (train, eval) = routes(spec.split.train_sequences, spec.split.eval_sequences);
+        let expected: Vec<(String, u64, f32, bool)> = train
+            .iter()
+            .enumerate()
+            .map(|(k, r)| (format!("train_{k:02}"), spec.world.seed, r.start_fraction, r.reversed))
+            .chain(eval.iter().enumerate().map(|(k, r)| {
+                (
+                    format!("eval_{k:02}"),
+                    spec.world.seed + 1,
+                    r.start_fraction,
+                    r.reversed,
+                )
+            }))
+            .collect();
+        assert_eq!(summary(&plan), expected);
+    }
+
+    #[test]
+    fn training_worlds_get_blocks_of_sequences_over_their_own_loops() {
+        let scenario = Scenario::from_toml_str(
+            "[world]\nseed = 3\n[split]\ntrain_sequences = 4\ntrain_worlds = 2\neval_sequences = 1\n",
+            "w.toml",
+            "w",
+        )
+        .expect("valid");
+        let s = |name: &str, seed, start, reversed| (name.to_string(), seed, start, reversed);
+        assert_eq!(
+            summary(&plan(&scenario.spec)),
+            vec![
+                s("train_00", 3, 0.0, false),
+                s("train_01", 3, 0.5, false),
+                s("train_02", 5, 0.0, false),
+                s("train_03", 5, 0.5, false),
+                s("eval_00", 4, 0.5, true),
+            ]
+        );
+    }
 }

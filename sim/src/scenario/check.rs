@@ -179,6 +179,14 @@ impl Checker<'_> {
         self.weather(&s.weather);
         self.range_u("split.train_sequences", s.split.train_sequences, 1, 64);
         self.range_u("split.eval_sequences", s.split.eval_sequences, 1, 16);
+        let (worlds, sequences) = (s.split.train_worlds, s.split.train_sequences);
+        if !(1..=sequences.max(1)).contains(&worlds) {
+            self.fail(
+                "split.train_worlds",
+                worlds,
+                format!("must be in [1, split.train_sequences = {sequences}]: each world needs a sequence"),
+            );
+        }
         self.across(s);
     }
 
@@ -484,6 +492,49 @@ mod tests {
         );
         let ok = "[world]\nsize_x_m = 12.0\nsize_y_m = 12.0\n[world.roads]\nwidth_m = 3.0\n";
         Scenario::from_toml_str(ok, "t.toml", "t").expect("a 3 m road fits in 12 m");
+    }
+
+    #[test]
+    fn training_worlds_split_the_sequences_and_never_take_the_evaluation_seed() {
+        let s = Scenario::from_toml_str(
+            "[world]\nseed = 7\n[split]\ntrain_sequences = 5\ntrain_worlds = 3\n",
+            "w.toml",
+            "w",
+        )
+        .expect("valid");
+        // The unseen evaluation world is seed 8 (world.seed + 1): the training worlds skip it.
+        assert_eq!(s.spec.eval_world_spec().seed, 8);
+        assert_eq!(s.spec.train_world_seeds(), vec![7, 9, 10]);
+        // 5 sequences over 3 worlds: contiguous blocks of 2, 2, 1 (k * 3 / 5).
+        let of: Vec<usize> = (0..5).map(|k| s.spec.train_world_of(k)).collect();
+        assert_eq!(of, vec![0, 0, 1, 1, 2]);
+        // An explicit evaluation seed is skipped too; a reversed evaluation skips none.
+        let s = Scenario::from_toml_str(
+            "[world]\nseed = 7\n[split]\ntrain_worlds = 3\neval_world_seed = 9\n",
+            "w.toml",
+            "w",
+        )
+        .expect("valid");
+        assert_eq!(s.spec.train_world_seeds(), vec![7, 8, 10]);
+        let s = Scenario::from_toml_str(
+            "[world]\nseed = 7\n[split]\ntrain_worlds = 2\neval_world = \"reversed\"\n",
+            "w.toml",
+            "w",
+        )
+        .expect("valid");
+        assert_eq!(s.spec.train_world_seeds(), vec![7, 8]);
+        // The default: one training world, every sequence in it.
+        let s = Scenario::embedded_default();
+        assert_eq!(s.spec.train_world_seeds(), vec![s.spec.world.seed]);
+        assert!((0..s.spec.split.train_sequences).all(|k| s.spec.train_world_of(k) == 0));
+        // More worlds than sequences: an error naming the field, its value and the bound.
+        let e = Scenario::from_toml_str("[split]\ntrain_sequences = 2\ntrain_worlds = 3\n", "x.toml", "x")
+            .expect_err("3 worlds for 2 sequences");
+        let msg = e.to_string();
+        assert!(
+            msg.contains("x.toml") && msg.contains("split.train_worlds") && msg.contains('3') && msg.contains("= 2"),
+            "{msg}"
+        );
     }
 
     #[test]

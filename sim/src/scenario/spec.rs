@@ -543,6 +543,12 @@ impl EvalWorld {
 pub struct SplitSpec {
     /// Training sequences, in [1, 64]. Default: 4.
     pub train_sequences: u32,
+    /// Worlds the training sequences drive in, in [1, `train_sequences`]: the sequences are
+    /// split into this many contiguous blocks as even as possible (`train_00`, `train_01` in the
+    /// first world, ...), each block's start points spread over its own world's loop. The first
+    /// world has `world.seed`, the next ones the following seeds up, skipping the unseen
+    /// evaluation world's (`train_world_seeds`). Default: 1.
+    pub train_worlds: u32,
     /// Evaluation sequences, in [1, 16]. They drive their loop the other way round, from their
     /// own start points. Default: 1.
     pub eval_sequences: u32,
@@ -557,6 +563,7 @@ impl Default for SplitSpec {
     fn default() -> Self {
         Self {
             train_sequences: 4,
+            train_worlds: 1,
             eval_sequences: 1,
             eval_world: EvalWorld::Unseen,
             eval_world_seed: None,
@@ -565,6 +572,41 @@ impl Default for SplitSpec {
 }
 
 impl ScenarioSpec {
+    /// The seeds of the training worlds, `split.train_worlds` of them: `world.seed`, then
+    /// `world.seed + 1`, `+ 2`, ... skipping the unseen evaluation world's seed, so that no
+    /// training world is the evaluation world.
+    pub fn train_world_seeds(&self) -> Vec<u64> {
+        let eval = match self.split.eval_world {
+            EvalWorld::Unseen => Some(self.eval_world_spec().seed),
+            EvalWorld::Reversed => None,
+        };
+        let first = self.world.seed;
+        let mut seeds = vec![first];
+        let mut next = first;
+        while seeds.len() < self.split.train_worlds.max(1) as usize {
+            next = next.wrapping_add(1);
+            if Some(next) != eval && next != first {
+                seeds.push(next);
+            }
+        }
+        seeds
+    }
+
+    /// Which training world (an index into `train_world_seeds`) training sequence `k` drives
+    /// in: contiguous blocks, as even as possible.
+    pub fn train_world_of(&self, k: u32) -> usize {
+        let worlds = self.split.train_worlds.clamp(1, self.split.train_sequences.max(1));
+        (k as u64 * worlds as u64 / self.split.train_sequences.max(1) as u64) as usize
+    }
+
+    /// The world of training seed `seed` (one of `train_world_seeds`).
+    pub fn train_world_spec(&self, seed: u64) -> WorldSpec {
+        WorldSpec {
+            seed,
+            ..self.world.clone()
+        }
+    }
+
     /// The world the evaluation sequences drive in.
     pub fn eval_world_spec(&self) -> WorldSpec {
         match self.split.eval_world {
