@@ -92,6 +92,29 @@ pub fn hold_out(frames: Vec<SplitFrame>, share: f64) -> (Vec<SplitFrame>, Vec<Sp
     (train, held)
 }
 
+/// Recordings carry their exact truth on the grid of the preset they were simulated for: a run
+/// on another preset's grid is refused here, before the segmentation network trains, rather
+/// than minutes later at the first frame's audit.
+fn check_truth_grid(path: &Path, grid: &BevGrid) -> Result<()> {
+    let Some(first) = crate::pipeline::recordings::recordings(path)?.into_iter().next() else {
+        return Ok(());
+    };
+    let frames = first.read()?;
+    let Some(truth) = frames.first().and_then(|f| f.bev_truth.as_ref()) else {
+        return Ok(()); // recorded data: no exact truth grid to match
+    };
+    let cells = |g: &BevGrid| format!("{} m cells ({} x {})", g.cell_size_m, g.rows(), g.cols());
+    anyhow::ensure!(
+        truth.grid == *grid,
+        "{}: the exact truth is recorded on {}, the run's preset needs {}: run with the preset the \
+         recordings were simulated for (`--preset`), or simulate them again with this one (`[pipeline] preset`)",
+        first.path.display(),
+        cells(&truth.grid),
+        cells(grid)
+    );
+    Ok(())
+}
+
 /// `recordings`: run on these (a `simulate` output, MCAP files, RELLIS-3D sequences) instead of
 /// simulating the scenario, which then gives the pipeline preset and the height crop only.
 pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Option<&Path>) -> Result<Prepared> {
@@ -120,6 +143,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
         Some(path) => {
             eprintln!("[1/5] recordings in {} (not simulated)", path.display());
             let grid = BevGrid::for_preset(scenario.spec.pipeline.preset);
+            check_truth_grid(path, &grid)?;
             (path, Some(grid), 0, 0.0, Vec::new())
         }
     };
@@ -425,4 +449,32 @@ pub fn audit_table(audit: &[SequenceAudit]) -> String {
          vehicle's reach); these pseudo-labels and networks use the `{crop}` crop.\n"
     ));
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sim::scenario::PipelinePreset;
+
+    #[test]
+    fn recordings_of_another_presets_grid_are_refused_before_any_training() {
+        let mut scenario = Scenario::embedded_ci();
+        scenario.spec.drive.frames = 2;
+        scenario.spec.split.train_sequences = 1;
+        scenario.spec.split.train_worlds = 1;
+        assert_eq!(scenario.spec.pipeline.preset, PipelinePreset::Ci);
+        let dir = crate::scratch("truth-grid");
+        simulate::run(&scenario, &dir, false).expect("simulate");
+        check_truth_grid(&dir, &BevGrid::for_preset(PipelinePreset::Ci)).expect("the recordings' own grid");
+        let err = check_truth_grid(&dir, &BevGrid::for_preset(PipelinePreset::Lean)).expect_err("another grid");
+        let msg = format!("{err:#}");
+        assert!(
+            msg.contains("eval_00.mcap")
+                && msg.contains("0.4 m cells (128 x 128)")
+                && msg.contains("0.2 m cells (256 x 256)")
+                && msg.contains("--preset"),
+            "{msg}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
