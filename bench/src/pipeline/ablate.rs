@@ -54,8 +54,9 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
         (Variant::NoMultiscale, false),
     ];
     eprintln!(
-        "[ablation] {} variants of {seeds} seeds: {}",
+        "[ablation] {} variants of {}: {}",
         runs.len(),
+        table::count(seeds, "seed"),
         runs.iter()
             .map(|&(v, w)| methods::method_name(v, w))
             .collect::<Vec<_>>()

@@ -228,7 +228,8 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     let seeds = opt.seeds();
 
     eprintln!(
-        "[4/5] train UFO and the LiDAR-only baseline ({seeds} seeds each); [5/5] predict the evaluation sequences"
+        "[4/5] train UFO and the LiDAR-only baseline ({} each); [5/5] predict the evaluation sequences",
+        table::count(seeds, "seed")
     );
     let t = Instant::now();
     let methods = methods::train_and_predict(
