@@ -318,8 +318,7 @@ fn out_or(out: Option<PathBuf>, scenario: &Scenario, sub: &str) -> PathBuf {
 
 fn train_command(recordings: &Path, labels: &Path, out: &Path, opt: train::TrainOptions, stride: usize) -> Result<()> {
     let seg = ImageSegmenter::load(labels)?;
-    let (grid, frames) = split::load_split(recordings, labels, &seg, Split::Train, stride)?;
-    let (frames, validation) = run::hold_out(frames, 0.15);
+    let (grid, frames, validation) = split::load_training(recordings, labels, &seg, stride)?;
     let s = train::train_on(&frames, &validation, &grid, &seg, out, &opt)?;
     let losses = &s.report.losses;
     println!(

@@ -44,6 +44,11 @@ pub enum Split {
     Eval,
     /// The `train_*` recordings (to see the generalisation gap).
     Train,
+    /// The `val_*` recordings: a world of their own for the validation loss
+    /// (`[split] validation_sequences`).
+    #[value(name = "val")]
+    #[serde(rename = "val")]
+    Validation,
 }
 
 impl Split {
@@ -52,6 +57,7 @@ impl Split {
         match self {
             Split::Eval => "eval",
             Split::Train => "train",
+            Split::Validation => "val",
         }
     }
 }

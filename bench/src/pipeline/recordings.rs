@@ -35,7 +35,7 @@ impl Recording {
         })
     }
 
-    /// The split the sequence belongs to: `train_*` and `eval_*` by name; RELLIS-3D's numbered
+    /// The split the sequence belongs to: `train_*`, `eval_*` and `val_*` by name; RELLIS-3D's numbered
     /// sequences as the paper splits them (sequence 3 for evaluation, 0, 1, 2 and 4 for
     /// training); anything else to neither.
     pub fn split(&self) -> Option<Split> {
@@ -43,6 +43,8 @@ impl Recording {
             Some(Split::Train)
         } else if self.name.starts_with(Split::Eval.prefix()) {
             Some(Split::Eval)
+        } else if self.name.starts_with(Split::Validation.prefix()) {
+            Some(Split::Validation)
         } else if self.format == Format::Rellis && self.name.bytes().all(|b| b.is_ascii_digit()) {
             match self.name.parse::<u64>() {
                 Ok(3) => Some(Split::Eval),
@@ -140,6 +142,7 @@ mod tests {
     #[test]
     fn splits_follow_the_names_and_the_papers_rellis_split() {
         assert_eq!(rec("train_00", Format::Mcap).split(), Some(Split::Train));
+        assert_eq!(rec("val_00", Format::Mcap).split(), Some(Split::Validation));
         assert_eq!(rec("eval_01", Format::Rellis).split(), Some(Split::Eval));
         assert_eq!(rec("00003", Format::Rellis).split(), Some(Split::Eval));
         for train in ["00000", "00001", "00002", "00004"] {

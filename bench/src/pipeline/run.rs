@@ -18,7 +18,7 @@ use crate::pipeline::predict::Predictions;
 use crate::pipeline::pseudo::{self, SequenceAudit};
 use crate::pipeline::segmenter::{ImageSegmenter, SegmentationReport};
 use crate::pipeline::simulate;
-use crate::pipeline::split::{SplitFrame, load_split};
+use crate::pipeline::split::{SplitFrame, load_split, load_training, validation_source};
 use crate::pipeline::train::TrainSummary;
 use crate::report::table::{self, pct, pct_stat};
 use crate::report::{Latency, png};
@@ -54,8 +54,9 @@ pub struct Prepared {
     /// The height crop of the pseudo-labels and the networks.
     pub crop: HeightCrop,
     pub train_frames: Vec<SplitFrame>,
-    /// Held out from the training sequences: the last 15% of each (contiguous), for the
-    /// validation loss.
+    /// For the validation loss: the `val_*` sequences' (a world of their own) where there are
+    /// any, else held out from the training sequences, the last 15% of each (contiguous)
+    /// ([`load_training`]).
     pub validation_frames: Vec<SplitFrame>,
     pub eval_frames: Vec<SplitFrame>,
     pub audit: Vec<SequenceAudit>,
@@ -167,8 +168,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
     lap("segmentation + pseudo-labels", &mut t);
 
     eprintln!("[3/5] image features");
-    let (grid, all_train) = load_split(source, &pseudo_dir, &seg, Split::Train, opt.train_stride())?;
-    let (train_frames, validation_frames) = hold_out(all_train, 0.15);
+    let (grid, train_frames, validation_frames) = load_training(source, &pseudo_dir, &seg, opt.train_stride())?;
     let (_, eval_frames) = load_split(source, &pseudo_dir, &seg, Split::Eval, opt.eval_stride())?;
     lap("image features", &mut t);
     Ok(Prepared {
@@ -266,12 +266,13 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     };
     report.push_str(&format!(
         "{source}; pseudo-labels from the `{}` segmenter; {} training frames \
-         ({}; {} more held out for validation), up to {steps} steps of {} frames per network ({}), {} per \
+         ({}; {} more for validation, {}), up to {steps} steps of {} frames per network ({}), {} per \
          method; {} evaluation frames ({}) of the {eval_world} evaluation sequences.\n\n",
         opt.segmenter,
         p.train_frames.len(),
         table::every_nth_frame(opt.train_stride()),
         p.validation_frames.len(),
+        validation_source(&p.validation_frames),
         opt.batch(),
         table::fusion_loss(opt.class_weights()),
         table::count(seeds, "seed"),

@@ -165,7 +165,8 @@ impl SegmentationReport {
     }
 }
 
-/// Trains the segmentation network on the `train_*` recordings and scores it on the others.
+/// Trains the segmentation network on the `train_*` recordings and scores it on the others
+/// but the `val_*` ones.
 pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(ImageSegmenter, SegmentationReport)> {
     let files = recordings(input)?;
     let is_train = |r: &Recording| r.split() == Some(Split::Train);
@@ -201,7 +202,9 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     let training_s = start.elapsed().as_secs_f64();
     let colour = ColourClassifier::fit(&samples);
     let (mut net, mut base) = (ufo::ConfusionMatrix::default(), ufo::ConfusionMatrix::default());
-    for file in files.iter().filter(|p| !is_train(p)) {
+    // Scored on the evaluation recordings (and any of no split), not the validation world's.
+    let held_out = |r: &Recording| !is_train(r) && r.split() != Some(Split::Validation);
+    for file in files.iter().filter(|p| held_out(p)) {
         for f in file.read()?.iter().step_by(5) {
             net.add(
                 &f.image.label,

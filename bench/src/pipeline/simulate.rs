@@ -49,7 +49,7 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
     std::fs::create_dir_all(&seq_dir).with_context(|| format!("creating {}", seq_dir.display()))?;
     png::write_atomic(&out.join("scenario.toml"), &scenario.to_toml())?;
     let plan = plan(spec);
-    let total = plan.len() * spec.drive.frames as usize;
+    let total: usize = plan.iter().map(|s| s.frames).sum();
     let bar = ProgressBar::new(total as u64);
     bar.set_style(
         ProgressStyle::with_template("{msg:>10} [{bar:40}] {pos}/{len} frames, {per_sec}, ETA {eta}")
@@ -73,7 +73,10 @@ pub fn run(scenario: &Scenario, out: &Path, rellis: bool) -> Result<SimulateSumm
         adapter.get_or_insert_with(|| simulator.adapter_name().to_string());
         for &(seq_index, s) in block {
             bar.set_message(s.name.clone());
-            let drive = simulator.drive(s.route, seq_index as u64);
+            let mut drive = simulator.drive(s.route, seq_index as u64);
+            // The first frames only (a shorter validation drive): the physics and the poses of
+            // the frames kept are those of the whole drive's.
+            drive.frames.truncate(s.frames);
             let path = seq_dir.join(format!("{}.mcap", s.name));
             let frames = record(
                 &mut simulator,
@@ -141,12 +144,17 @@ struct SequencePlan {
     role: &'static str,
     route: Route,
     world: WorldPlan,
+    /// Frames to record: the first of the drive's.
+    frames: usize,
 }
 
 /// The sequences of a split, in blocks of one world: `train_NN` driven forward, each training
 /// world's block from start points spread over its own loop (`ScenarioSpec::train_world_of`),
 /// then `eval_NN` the other way round, in the unseen evaluation world or in the first training
-/// world. With one training world, the routes of `sim::drive::routes(train, eval)`.
+/// world, then `val_NN` forward in the validation world. With one training world, the routes of
+/// `sim::drive::routes(train, eval)`; the validation sequences come last, so that the training
+/// and evaluation recordings are the same with or without them (a sequence's index seeds its
+/// sensor noise).
 fn plan(spec: &ScenarioSpec) -> Vec<SequencePlan> {
     let split = &spec.split;
     let seeds = spec.train_world_seeds();
@@ -170,6 +178,7 @@ fn plan(spec: &ScenarioSpec) -> Vec<SequencePlan> {
                 role: "train",
                 route,
                 world: world(w),
+                frames: spec.drive.frames as usize,
             });
         }
     }
@@ -187,6 +196,21 @@ fn plan(spec: &ScenarioSpec) -> Vec<SequencePlan> {
             role: "eval",
             route,
             world: eval_world.clone(),
+            frames: spec.drive.frames as usize,
+        });
+    }
+    let validation_world = WorldPlan {
+        name: "the validation world".into(),
+        spec: spec.validation_world_spec(),
+    };
+    let (validation, _) = routes(split.validation_sequences, 0);
+    for (k, route) in validation.into_iter().enumerate() {
+        out.push(SequencePlan {
+            name: format!("val_{k:02}"),
+            role: "validation",
+            route,
+            world: validation_world.clone(),
+            frames: split.validation_frames.unwrap_or(spec.drive.frames) as usize,
         });
     }
     out
@@ -291,6 +315,11 @@ mod tests {
                     r.reversed,
                 )
             }))
+            // The default scenario's validation drives, last, in world seed + 2.
+            .chain([
+                ("val_00".to_string(), spec.world.seed + 2, 0.0, false),
+                ("val_01".to_string(), spec.world.seed + 2, 0.5, false),
+            ])
             .collect();
         assert_eq!(summary(&plan), expected);
     }
@@ -313,6 +342,28 @@ mod tests {
                 s("train_03", 5, 0.5, false),
                 s("eval_00", 4, 0.5, true),
             ]
+        );
+    }
+
+    #[test]
+    fn validation_sequences_come_last_in_a_world_of_their_own() {
+        let spec = |validation: u32| {
+            Scenario::from_toml_str(
+                &format!("[world]\nseed = 3\n[split]\ntrain_sequences = 2\nvalidation_sequences = {validation}\n"),
+                "v.toml",
+                "v",
+            )
+            .expect("valid")
+            .spec
+        };
+        let s = |name: &str, seed, start, reversed| (name.to_string(), seed, start, reversed);
+        let without = summary(&plan(&spec(0)));
+        let with = summary(&plan(&spec(2)));
+        // The training and evaluation sequences are those of a plan without validation.
+        assert_eq!(with[..without.len()], without[..]);
+        assert_eq!(
+            with[without.len()..],
+            [s("val_00", 5, 0.0, false), s("val_01", 5, 0.5, false)]
         );
     }
 }

@@ -28,6 +28,57 @@ pub struct SplitFrame {
     pub features_ms: f64,
 }
 
+/// The training frames (every `stride`-th of the `train_*` recordings) and the validation
+/// frames: those of the `val_*` recordings where there are any (a world of their own,
+/// `[split] validation_sequences`: every training frame then trains), taken at the stride that
+/// makes them as many as 15% of the training frames, so that a validation costs what the
+/// held-out frames cost; else the last 15% of each training sequence, held out
+/// ([`hold_out`](crate::pipeline::run::hold_out)).
+pub fn load_training(
+    input: &Path,
+    labels: &Path,
+    seg: &ImageSegmenter,
+    stride: usize,
+) -> Result<(BevGrid, Vec<SplitFrame>, Vec<SplitFrame>)> {
+    const SHARE: f64 = 0.15;
+    let (grid, train) = load_split(input, labels, seg, Split::Train, stride)?;
+    let validation: Vec<Recording> = recordings(input)?
+        .into_iter()
+        .filter(|r| r.split() == Some(Split::Validation))
+        .collect();
+    if validation.is_empty() {
+        let (train, held) = crate::pipeline::run::hold_out(train, SHARE);
+        return Ok((grid, train, held));
+    }
+    let mut recorded = 0;
+    for r in &validation {
+        let path = labels.join(&r.name).join("labels.safetensors");
+        recorded += ufo::pseudo::labels::load(&path)
+            .with_context(|| "run `ufo-bench pseudo-label` on these recordings first")?
+            .1
+            .len();
+    }
+    let wanted = ((train.len() as f64 * SHARE).round() as usize).max(1);
+    let (g, validation) = load_split(input, labels, seg, Split::Validation, recorded.div_ceil(wanted).max(1))?;
+    anyhow::ensure!(
+        g == grid,
+        "{}: the validation recordings' pseudo-labels are on another grid than the training ones'",
+        labels.display()
+    );
+    Ok((grid, train, validation))
+}
+
+/// Where validation frames come from, for a report: "the validation world's `val_*`
+/// sequences" or "held out from the training sequences".
+pub fn validation_source(validation: &[SplitFrame]) -> &'static str {
+    match validation.first() {
+        Some(f) if f.sequence.starts_with(Split::Validation.prefix()) => {
+            "from the validation world's `val_*` sequences"
+        }
+        _ => "held out from the training sequences",
+    }
+}
+
 /// Frames of the recordings of `split`, every `stride`-th, with the pseudo-labels of
 /// `labels/SEQUENCE/labels.safetensors`.
 pub fn load_split(
@@ -103,4 +154,57 @@ pub fn load_split(
         b.finish_and_clear();
     }
     Ok((grid.expect("at least one sequence"), out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::options::SegmenterKind;
+    use sim::Scenario;
+
+    /// With a validation world, every training frame trains and the validation frames are the
+    /// `val_*` sequences', 15% as many; without one, the last 15% of each training sequence.
+    #[test]
+    fn validation_frames_come_from_the_validation_world_when_there_is_one() {
+        let mut scenario = Scenario::embedded_ci();
+        scenario.spec.drive.frames = 20;
+        scenario.spec.split.train_sequences = 1;
+        scenario.spec.split.train_worlds = 1;
+        scenario.spec.split.validation_sequences = 1;
+        scenario.spec.split.validation_frames = Some(14);
+        let dir = crate::scratch("validation-world");
+        let summary = crate::pipeline::simulate::run(&scenario, &dir, false).expect("simulate");
+        let world = |name: &str| summary.sequences.iter().find(|s| s.name == name).map(|s| s.world_seed);
+        assert_eq!(world("val_00"), Some(scenario.spec.validation_world_spec().seed));
+        let frames = |name: &str| summary.sequences.iter().find(|s| s.name == name).map(|s| s.frames);
+        assert_eq!((frames("train_00"), frames("val_00")), (Some(20), Some(14)));
+        assert!(world("val_00") != world("train_00") && world("val_00") != world("eval_00"));
+        let seg = ImageSegmenter::build(SegmenterKind::Exact, 0.0, 0, 0, &dir, &dir.join("pseudo")).expect("segmenter");
+        crate::pipeline::pseudo::run(
+            &dir,
+            &dir.join("pseudo"),
+            &seg,
+            None,
+            scenario.spec.pipeline.height_crop,
+        )
+        .expect("pseudo-labels");
+        let (_, train, validation) = load_training(&dir, &dir.join("pseudo"), &seg, 1).expect("load");
+        assert_eq!(train.len(), 20, "every training frame trains");
+        assert!(train.iter().all(|f| f.sequence == "train_00"));
+        // 15% of 20 is 3: every 5th of the 14 validation frames.
+        let picked: Vec<(&str, usize)> = validation.iter().map(|f| (f.sequence.as_str(), f.index)).collect();
+        assert_eq!(picked, [("val_00", 0), ("val_00", 5), ("val_00", 10)]);
+        assert_eq!(
+            validation_source(&validation),
+            "from the validation world's `val_*` sequences"
+        );
+        // Without the validation recordings: the last 3 of the training sequence, held out.
+        std::fs::remove_file(dir.join("sequences").join("val_00.mcap")).expect("remove");
+        let (_, train, held) = load_training(&dir, &dir.join("pseudo"), &seg, 1).expect("load");
+        assert_eq!(train.len(), 17);
+        let picked: Vec<usize> = held.iter().map(|f| f.index).collect();
+        assert_eq!(picked, [17, 18, 19]);
+        assert_eq!(validation_source(&held), "held out from the training sequences");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

@@ -89,7 +89,8 @@ pub fn class_weight_power(preset: PipelinePreset, opt: &TrainOptions) -> f32 {
     })
 }
 
-/// Trains on `frames`, validating on `validation` (held-out frames of the training sequences),
+/// Trains on `frames`, validating on `validation` (the validation world's frames, or held-out
+/// frames of the training sequences: [`load_training`](crate::pipeline::split::load_training)),
 /// and writes `model.safetensors`, `config.json`, `train.json`, `loss.png` and `checkpoint/`
 /// (resumable) into `out`.
 pub fn train_on(
@@ -116,10 +117,11 @@ pub fn train_on(
     let b = bar(cfg.steps, "train");
     b.set_prefix(label.clone());
     line(&format!(
-        "training {label} ({} preset) on {} frames ({} held out): up to {} steps of {} ({:.1} epochs)",
+        "training {label} ({} preset) on {} frames ({} for validation, {}): up to {} steps of {} ({:.1} epochs)",
         net.preset,
         samples.len(),
         held_out.len(),
+        crate::pipeline::split::validation_source(validation),
         cfg.steps,
         cfg.batch,
         cfg.epochs(samples.len())
@@ -203,7 +205,7 @@ pub fn loss_plot(label: &str, r: &TrainReport) -> image::RgbImage {
                 points: smoothed,
             },
             plot::Series {
-                name: "validation (held-out frames)".into(),
+                name: "validation loss".into(),
                 colour: [214, 39, 40],
                 points: val,
             },

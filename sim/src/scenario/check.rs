@@ -179,6 +179,10 @@ impl Checker<'_> {
         self.weather(&s.weather);
         self.range_u("split.train_sequences", s.split.train_sequences, 1, 64);
         self.range_u("split.eval_sequences", s.split.eval_sequences, 1, 16);
+        self.range_u("split.validation_sequences", s.split.validation_sequences, 0, 16);
+        if let Some(frames) = s.split.validation_frames {
+            self.range_u("split.validation_frames", frames, 1, s.drive.frames.max(1));
+        }
         let (worlds, sequences) = (s.split.train_worlds, s.split.train_sequences);
         if !(1..=sequences.max(1)).contains(&worlds) {
             self.fail(
@@ -225,6 +229,16 @@ impl Checker<'_> {
                 "split.eval_world_seed",
                 w.seed,
                 "is the training world's seed: the evaluation world would not be unseen",
+            );
+        }
+        if let Some(seed) = s.split.validation_world_seed
+            && s.split.validation_sequences > 0
+            && s.taken_seeds().contains(&seed)
+        {
+            self.fail(
+                "split.validation_world_seed",
+                seed,
+                "is a training world's or the evaluation world's seed: the validation world must be a world of its own",
             );
         }
         // Overrides of a LiDAR preset keep the ring order: ring 0 is the top beam.
@@ -533,6 +547,46 @@ mod tests {
         let msg = e.to_string();
         assert!(
             msg.contains("x.toml") && msg.contains("split.train_worlds") && msg.contains('3') && msg.contains("= 2"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn the_validation_world_is_neither_a_training_world_nor_the_evaluation_world() {
+        let spec = |toml: &str| Scenario::from_toml_str(toml, "v.toml", "v").map(|s| s.spec);
+        // Training world 7, evaluation world 8: validation in 9.
+        let s = spec("[world]\nseed = 7\n[split]\nvalidation_sequences = 1\n").expect("valid");
+        assert_eq!(s.validation_world_spec().seed, 9);
+        // Training worlds 7, 9, 10 (8 is the evaluation world's): validation in 11.
+        let s = spec("[world]\nseed = 7\n[split]\ntrain_worlds = 3\nvalidation_sequences = 1\n").expect("valid");
+        assert_eq!(s.validation_world_spec().seed, 11);
+        // A reversed evaluation takes no seed of its own: validation in 8.
+        let s =
+            spec("[world]\nseed = 7\n[split]\neval_world = \"reversed\"\nvalidation_sequences = 1\n").expect("valid");
+        assert_eq!(s.validation_world_spec().seed, 8);
+        // An explicit seed is taken as it is, unless another role has it.
+        let s =
+            spec("[world]\nseed = 7\n[split]\nvalidation_sequences = 2\nvalidation_world_seed = 40\n").expect("valid");
+        assert_eq!(s.validation_world_spec().seed, 40);
+        let msg = spec("[world]\nseed = 7\n[split]\nvalidation_sequences = 1\nvalidation_world_seed = 8\n")
+            .expect_err("the evaluation world's seed")
+            .to_string();
+        assert!(
+            msg.contains("v.toml") && msg.contains("split.validation_world_seed") && msg.contains('8'),
+            "{msg}"
+        );
+        let msg = spec("[split]\nvalidation_sequences = 17\n")
+            .expect_err("too many")
+            .to_string();
+        assert!(
+            msg.contains("split.validation_sequences") && msg.contains("[0, 16]"),
+            "{msg}"
+        );
+        let msg = spec("[drive]\nframes = 50\n[split]\nvalidation_sequences = 1\nvalidation_frames = 60\n")
+            .expect_err("longer than the drive")
+            .to_string();
+        assert!(
+            msg.contains("split.validation_frames") && msg.contains("[1, 50]"),
             "{msg}"
         );
     }

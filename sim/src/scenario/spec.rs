@@ -557,6 +557,21 @@ pub struct SplitSpec {
     pub eval_world: EvalWorld,
     /// Seed of the unseen evaluation world. Default: `world.seed + 1`.
     pub eval_world_seed: Option<u64>,
+    /// Validation sequences (`val_00`, ...), in [0, 16], driven forward in a world of their own
+    /// (neither a training world nor the evaluation world): the networks' validation loss and
+    /// mIoU, which choose the kept weights and say whether training flattened, are then those
+    /// of a world the networks never trained on, and every frame of the training sequences
+    /// trains. 0: the last 15% of each training sequence is held out instead (frames of a
+    /// world the other training sequences drive too). Default: 0.
+    pub validation_sequences: u32,
+    /// Frames of each validation sequence, in [1, `drive.frames`] (the first ones of its
+    /// drive): the validation takes only about 15% as many frames as there are training
+    /// frames, so a shorter drive saves its simulation and pseudo-labels. Default:
+    /// `drive.frames`.
+    pub validation_frames: Option<u32>,
+    /// Seed of the validation world. Default: the first seed above `world.seed` that is neither
+    /// a training world's nor the evaluation world's.
+    pub validation_world_seed: Option<u64>,
 }
 
 impl Default for SplitSpec {
@@ -567,6 +582,9 @@ impl Default for SplitSpec {
             eval_sequences: 1,
             eval_world: EvalWorld::Unseen,
             eval_world_seed: None,
+            validation_sequences: 0,
+            validation_frames: None,
+            validation_world_seed: None,
         }
     }
 }
@@ -605,6 +623,34 @@ impl ScenarioSpec {
             seed,
             ..self.world.clone()
         }
+    }
+
+    /// The world the validation sequences drive in: `split.validation_world_seed`, or the
+    /// first seed above `world.seed` that no training world and no unseen evaluation world has.
+    pub fn validation_world_spec(&self) -> WorldSpec {
+        let taken = self.taken_seeds();
+        let mut seed = self.world.seed;
+        let seed = self.split.validation_world_seed.unwrap_or_else(|| {
+            loop {
+                seed = seed.wrapping_add(1);
+                if !taken.contains(&seed) {
+                    break seed;
+                }
+            }
+        });
+        WorldSpec {
+            seed,
+            ..self.world.clone()
+        }
+    }
+
+    /// The seeds of the training worlds and of the unseen evaluation world.
+    pub fn taken_seeds(&self) -> Vec<u64> {
+        let mut seeds = self.train_world_seeds();
+        if self.split.eval_world == EvalWorld::Unseen {
+            seeds.push(self.eval_world_spec().seed);
+        }
+        seeds
     }
 
     /// The world the evaluation sequences drive in.
