@@ -107,6 +107,8 @@ pub struct MethodResult {
     pub seeds: Vec<SeedRun>,
     pub pseudo: RowStats,
     pub exact_observed: RowStats,
+    /// The exact world truth on the observed cells the frame's own scan has a point in.
+    pub exact_scan: Option<RowStats>,
     pub exact_unobserved: RowStats,
     pub exact_aggregated: Option<RowStats>,
     /// mIoU against pseudo truth minus against exact truth, same cells.
@@ -194,12 +196,14 @@ pub fn train_and_predict(
 fn method_result(method: String, variant: Variant, weighted: bool, runs: Vec<SeedRun>) -> MethodResult {
     let scores = || runs.iter().map(|r| &r.predict.scores);
     let aggregated: Vec<&Score> = scores().filter_map(|s| s.exact_aggregated.as_ref()).collect();
+    let scan: Vec<&Score> = scores().filter_map(|s| s.exact_scan.as_ref()).collect();
     MethodResult {
         method,
         variant,
         uncertainty_weighted: weighted,
         pseudo: RowStats::of(scores().map(|s| &s.pseudo)),
         exact_observed: RowStats::of(scores().map(|s| &s.exact_observed)),
+        exact_scan: (scan.len() == runs.len()).then(|| RowStats::of(scan.iter().copied())),
         exact_unobserved: RowStats::of(scores().map(|s| &s.exact_unobserved)),
         exact_aggregated: (aggregated.len() == runs.len()).then(|| RowStats::of(aggregated.iter().copied())),
         protocol_bias: Stat::of(scores().map(|s| s.protocol_bias())),

@@ -52,6 +52,11 @@ impl Score {
 /// - `pseudo`: the pseudo truth on the observed cells (pseudo-label and world truth known):
 ///   the paper's protocol;
 /// - `exact_observed`: the exact world truth on the same cells (the headline exact row);
+/// - `exact_scan`: the exact world truth on those of them that the frame's own scan has a
+///   point in (after the height crop: the network's input cells). The pseudo-label of a frame
+///   aggregates the scans of its window, so most observed cells are cells only other scans
+///   hit, which the network, seeing one scan, completes; this row is what it does where its
+///   input is. Scored when the frames' scans are given;
 /// - `exact_unobserved`: the exact world truth on the cells no pseudo-label covers (scene
 ///   completion: nothing supervised them);
 /// - `exact_aggregated`: the exact aggregated truth (the paper's aggregation with exact point
@@ -60,14 +65,22 @@ impl Score {
 pub struct Matrices {
     pub pseudo: ConfusionMatrix,
     pub exact_observed: ConfusionMatrix,
+    pub exact_scan: ConfusionMatrix,
     pub exact_unobserved: ConfusionMatrix,
     pub exact_aggregated: ConfusionMatrix,
 }
 
 impl Matrices {
     /// Adds one frame: the prediction against its pseudo-labels, the exact world truth and
-    /// the exact aggregated truth.
-    pub fn add(&mut self, pred: &[u8], pseudo: &[u8], world: Option<&[u8]>, aggregated: Option<&[u8]>) {
+    /// the exact aggregated truth; `scan` marks the cells the frame's own scan has a point in.
+    pub fn add(
+        &mut self,
+        pred: &[u8],
+        pseudo: &[u8],
+        world: Option<&[u8]>,
+        aggregated: Option<&[u8]>,
+        scan: Option<&[bool]>,
+    ) {
         match world {
             Some(world) => {
                 let observed: Vec<u8> = pseudo
@@ -86,6 +99,14 @@ impl Matrices {
                     .map(|(&p, &w)| if p == UNKNOWN_LABEL { w } else { UNKNOWN_LABEL })
                     .collect();
                 self.pseudo.add(&observed, pred);
+                if let Some(scan) = scan {
+                    let world_scan: Vec<u8> = world_observed
+                        .iter()
+                        .zip(scan)
+                        .map(|(&w, &hit)| if hit { w } else { UNKNOWN_LABEL })
+                        .collect();
+                    self.exact_scan.add(&world_scan, pred);
+                }
                 self.exact_observed.add(&world_observed, pred);
                 self.exact_unobserved.add(&world_unobserved, pred);
             }
@@ -102,6 +123,9 @@ impl Matrices {
 pub struct Scores {
     pub pseudo: Score,
     pub exact_observed: Score,
+    /// Absent where no scan was given (and in `metrics.json` files written before it existed).
+    #[serde(default)]
+    pub exact_scan: Option<Score>,
     pub exact_unobserved: Score,
     pub exact_aggregated: Option<Score>,
 }
@@ -111,6 +135,7 @@ impl Scores {
         Scores {
             pseudo: Score::of(&m.pseudo),
             exact_observed: Score::of(&m.exact_observed),
+            exact_scan: (m.exact_scan.total() > 0).then(|| Score::of(&m.exact_scan)),
             exact_unobserved: Score::of(&m.exact_unobserved),
             exact_aggregated: (m.exact_aggregated.total() > 0).then(|| Score::of(&m.exact_aggregated)),
         }
@@ -137,6 +162,19 @@ pub struct PredictSummary {
 
 /// Per sequence, the frame indices and the class maps predicted for them.
 pub type Predictions = std::collections::BTreeMap<String, (Vec<u32>, Vec<Vec<u8>>)>;
+
+/// The cells of `grid` (row-major, rows along x) that hold an active voxel of `v` (one scan):
+/// the cells the network has input in. The voxel grid is the BEV grid of the preset.
+fn input_cells(v: &ufo::voxel::Voxels, grid: &BevGrid) -> Vec<bool> {
+    let (rows, cols) = (grid.rows(), grid.cols());
+    let mut hit = vec![false; rows * cols];
+    for &[_, x, y, _] in &v.coords {
+        if (0..rows as i32).contains(&x) && (0..cols as i32).contains(&y) {
+            hit[x as usize * cols + y as usize] = true;
+        }
+    }
+    hit
+}
 
 /// Predicts every frame from its one scan and one image, scores, writes PNGs every 25 frames.
 pub fn predict_on(
@@ -173,6 +211,7 @@ pub fn predict_on(
             &f.sample.labels,
             f.exact.as_deref(),
             f.exact_aggregated.as_deref(),
+            Some(&input_cells(&v, grid)),
         );
         if let Some(exact) = &f.exact
             && f.index % 25 == 0
@@ -245,19 +284,48 @@ mod tests {
         let pseudo = [3, u, 4, 4];
         let world = [3, 5, u, 3];
         let pred = [3, 5, 4, 4];
+        // The frame's scan hits cells 0, 1 and 2, not 3.
+        let scan = [true, true, true, false];
         let mut m = Matrices::default();
-        m.add(&pred, &pseudo, Some(&world), None);
+        m.add(&pred, &pseudo, Some(&world), None, Some(&scan));
         assert_eq!(m.pseudo.total(), 2, "pseudo rows on observed cells only");
         assert_eq!(m.exact_observed.total(), 2, "the same cells");
         assert_eq!(m.exact_unobserved.total(), 1);
         assert_eq!(m.pseudo.counts[4][4], 1);
         assert_eq!(m.exact_observed.counts[3][4], 1, "pseudo said 4 where the world is 3");
         assert_eq!(m.exact_unobserved.counts[5][5], 1);
+        // The scan's cells among the observed ones: cell 0 only (1 is unobserved, 2 outside
+        // the world, 3 not hit).
+        assert_eq!(m.exact_scan.total(), 1);
+        assert_eq!(m.exact_scan.counts[3][3], 1);
         let s = Scores::of(&m);
-        // Pseudo: 2 of 2 right; exact: 1 of 2.
+        // Pseudo: 2 of 2 right; exact: 1 of 2; exact on the scan's cells: 1 of 1.
         assert_eq!(s.pseudo.accuracy, Some(1.0));
         assert_eq!(s.exact_observed.accuracy, Some(0.5));
+        assert_eq!(s.exact_scan.as_ref().and_then(|s| s.accuracy), Some(1.0));
+        // Without scans the row is absent, not empty.
+        let mut m = Matrices::default();
+        m.add(&pred, &pseudo, Some(&world), None, None);
+        assert!(Scores::of(&m).exact_scan.is_none());
         assert!(s.protocol_bias().expect("bias") > 0.0);
+    }
+
+    #[test]
+    fn input_cells_are_the_pillars_of_the_active_voxels() {
+        let grid = BevGrid::for_preset(sim::scenario::PipelinePreset::Ci);
+        let cols = grid.cols();
+        // Two voxels of one pillar, one at the far corner, one outside the grid.
+        let v = ufo::voxel::Voxels {
+            batch: 1,
+            coords: vec![[0, 1, 2, 0], [0, 1, 2, 3], [0, 127, 127, 1], [0, 128, 0, 0]],
+            offsets: Vec::new(),
+            gather: Vec::new(),
+            image: Vec::new(),
+            image_channels: 0,
+        };
+        let hit = input_cells(&v, &grid);
+        let cells: Vec<usize> = (0..hit.len()).filter(|&i| hit[i]).collect();
+        assert_eq!(cells, [cols + 2, 127 * cols + 127]);
     }
 
     /// A "network" that predicts the pseudo-labels themselves scores, on the headline exact
@@ -309,6 +377,7 @@ mod tests {
                 &pseudo.labels,
                 Some(&world),
                 Some(&exact_aggregated.labels),
+                None,
             );
         }
         let report = audit.report();

@@ -364,7 +364,10 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
     s.push_str(
         "\nRows: `pseudo` = the pseudo truth on the observed cells (pseudo-label and world truth known: the \
          paper's protocol); `exact, observed cells` = the exact world truth on the same cells (the headline exact \
-         row); `exact, unobserved cells` = the exact world truth where no pseudo-label is (scene completion); \
+         row); `exact, the scan's own cells` = the exact world truth on those of the observed cells the frame's \
+         own scan has a point in (the network's input cells; the pseudo-label aggregates the scans of a window, \
+         so the other observed cells are cells only other scans hit); `exact, unobserved cells` = the exact \
+         world truth where no pseudo-label is (scene completion); \
          `exact aggregated` = the paper's aggregation fed with exact point labels. Acc = overall accuracy \
          (sum TP / sum (TP + FP)); mIoU over the classes present in truth or prediction (the headline); mIoU \
          (10 classes) counts absent classes as 0, as semantic-kitti-api does. Per-class IoU are means over seeds; \

@@ -46,13 +46,16 @@ pub fn pct_stat(s: &Stat) -> String {
     }
 }
 
+/// The label of the row of the observed cells the frame's own scan hits.
+pub const SCAN_ROW: &str = "exact, the scan's own cells";
+
 /// The truths of Table I, in row order, with their labels.
 pub fn truths(m: &MethodResult) -> Vec<(&'static str, &RowStats)> {
-    let mut rows = vec![
-        ("pseudo", &m.pseudo),
-        ("exact, observed cells", &m.exact_observed),
-        ("exact, unobserved cells", &m.exact_unobserved),
-    ];
+    let mut rows = vec![("pseudo", &m.pseudo), ("exact, observed cells", &m.exact_observed)];
+    if let Some(s) = &m.exact_scan {
+        rows.push((SCAN_ROW, s));
+    }
+    rows.push(("exact, unobserved cells", &m.exact_unobserved));
     if let Some(a) = &m.exact_aggregated {
         rows.push(("exact aggregated", a));
     }
@@ -96,11 +99,11 @@ pub fn table_one(p: &PredictSummary) -> String {
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
     let sc = &p.scores;
-    let mut rows = vec![
-        ("pseudo", &sc.pseudo),
-        ("exact, observed cells", &sc.exact_observed),
-        ("exact, unobserved cells", &sc.exact_unobserved),
-    ];
+    let mut rows = vec![("pseudo", &sc.pseudo), ("exact, observed cells", &sc.exact_observed)];
+    if let Some(s) = &sc.exact_scan {
+        rows.push((SCAN_ROW, s));
+    }
+    rows.push(("exact, unobserved cells", &sc.exact_unobserved));
     if let Some(a) = &sc.exact_aggregated {
         rows.push(("exact aggregated", a));
     }
@@ -123,7 +126,12 @@ pub fn table_one(p: &PredictSummary) -> String {
 /// How two methods compare on each truth's mIoU: a lead only beyond both spreads.
 pub fn comparison(a: &MethodResult, b: &MethodResult) -> String {
     let mut s = String::new();
-    for ((truth, ra), (_, rb)) in truths(a).into_iter().zip(truths(b)) {
+    let theirs = truths(b);
+    for (truth, ra) in truths(a) {
+        // The rows both have, by name.
+        let Some(&(_, rb)) = theirs.iter().find(|(t, _)| *t == truth) else {
+            continue;
+        };
         let (ma, mb) = (&ra.mean_iou, &rb.mean_iou);
         let diff = match (ma.mean, mb.mean) {
             (Some(x), Some(y)) => format!("{:+.1}", 100.0 * (x - y)),
