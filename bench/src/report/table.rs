@@ -49,17 +49,36 @@ pub fn pct_stat(s: &Stat) -> String {
 /// The label of the row of the observed cells the frame's own scan hits.
 pub const SCAN_ROW: &str = "exact, the scan's own cells";
 
+/// The rows of Table I in order, with their labels, the optional ones where present: one
+/// place for the seeds' statistics ([`truths`]) and one seed's scores ([`table_one`]).
+fn rows<'a, T>(
+    pseudo: &'a T,
+    observed: &'a T,
+    scan: Option<&'a T>,
+    unobserved: &'a T,
+    aggregated: Option<&'a T>,
+) -> Vec<(&'static str, &'a T)> {
+    [
+        Some(("pseudo", pseudo)),
+        Some(("exact, observed cells", observed)),
+        scan.map(|s| (SCAN_ROW, s)),
+        Some(("exact, unobserved cells", unobserved)),
+        aggregated.map(|a| ("exact aggregated", a)),
+    ]
+    .into_iter()
+    .flatten()
+    .collect()
+}
+
 /// The truths of Table I, in row order, with their labels.
 pub fn truths(m: &MethodResult) -> Vec<(&'static str, &RowStats)> {
-    let mut rows = vec![("pseudo", &m.pseudo), ("exact, observed cells", &m.exact_observed)];
-    if let Some(s) = &m.exact_scan {
-        rows.push((SCAN_ROW, s));
-    }
-    rows.push(("exact, unobserved cells", &m.exact_unobserved));
-    if let Some(a) = &m.exact_aggregated {
-        rows.push(("exact aggregated", a));
-    }
-    rows
+    rows(
+        &m.pseudo,
+        &m.exact_observed,
+        m.exact_scan.as_ref(),
+        &m.exact_unobserved,
+        m.exact_aggregated.as_ref(),
+    )
 }
 
 /// The paper's Table I layout: one row per method and truth, mean ± std over seeds.
@@ -99,14 +118,13 @@ pub fn table_one(p: &PredictSummary) -> String {
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
     let sc = &p.scores;
-    let mut rows = vec![("pseudo", &sc.pseudo), ("exact, observed cells", &sc.exact_observed)];
-    if let Some(s) = &sc.exact_scan {
-        rows.push((SCAN_ROW, s));
-    }
-    rows.push(("exact, unobserved cells", &sc.exact_unobserved));
-    if let Some(a) = &sc.exact_aggregated {
-        rows.push(("exact aggregated", a));
-    }
+    let rows = rows(
+        &sc.pseudo,
+        &sc.exact_observed,
+        sc.exact_scan.as_ref(),
+        &sc.exact_unobserved,
+        sc.exact_aggregated.as_ref(),
+    );
     for (truth, score) in rows {
         s.push_str(&format!(
             "| {truth} | {} | {} | {} | {} |",
