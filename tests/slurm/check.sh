@@ -13,7 +13,17 @@ done
 
 work="$(mktemp -d)"
 chmod 755 "$work"
+mkdir -p "$work/steps"
 pids=()
+current=""
+# step NAME COMMAND...: runs COMMAND, its output both here and in steps/NAME.log, so that a
+# failure can be shown again last, below the daemons' logs (CI shows the tail of its output).
+step() {
+    current="$1"
+    shift
+    RUST_BACKTRACE=1 "$@" 2>&1 | tee "$work/steps/$current.log"
+    current=""
+}
 cleanup() {
     local rc=$?
     for pid in "${pids[@]}"; do kill "$pid" 2>/dev/null || true; done
@@ -22,6 +32,10 @@ cleanup() {
         for log in "$work"/slurm/*.log "$work"/munge/*.log "$work"/planned/logs/*.log; do
             [ -f "$log" ] && { echo "--- $log"; tail -n 40 "$log"; }
         done
+        if [ -n "$current" ]; then
+            echo "--- tests/slurm/check.sh: step '$current' failed (exit $rc); the end of its output:"
+            tail -n 60 "$work/steps/$current.log"
+        fi
     fi
     rm -rf "$work"
     exit "$rc"
@@ -85,17 +99,17 @@ sinfo
 
 echo "== the sweep as a Slurm job array"
 # 2 cores per cell and memory the CI machine has: one cell at a time, as the local sweep runs.
-"$bench" sweep plan sweeps/tiny.toml --out "$work/planned" --cpus 2 --mem-gib 4 --time-limit 00:30:00
+step plan "$bench" sweep plan sweeps/tiny.toml --out "$work/planned" --cpus 2 --mem-gib 4 --time-limit 00:30:00
 cat "$work/planned/slurm.sbatch"
-sbatch --wait "$work/planned/slurm.sbatch"
-"$bench" sweep merge "$work/planned"
+step sbatch sbatch --wait "$work/planned/slurm.sbatch"
+step merge "$bench" sweep merge "$work/planned"
 
 echo "== the same sweep here"
-"$bench" sweep sweeps/tiny.toml --out "$work/local"
+step local "$bench" sweep sweeps/tiny.toml --out "$work/local"
 
 echo "== the two must agree"
-diff "$work/local/sweep.csv" "$work/planned/sweep.csv"
-diff "$work/local/sweep.md" "$work/planned/sweep.md"
+step diff-csv diff "$work/local/sweep.csv" "$work/planned/sweep.csv"
+step diff-md diff "$work/local/sweep.md" "$work/planned/sweep.md"
 for cell in "$work"/local/cells/*/; do
     id="$(basename "$cell")"
     cmp "$cell/cell.json" "$work/planned/cells/$id/cell.json"

@@ -91,19 +91,29 @@ pub fn run(file: &Path, out: Option<PathBuf>, jobs_override: Option<usize>) -> R
     // Popped from the back: reversed so that cells start in grid order. A failed cell is
     // reported here and by name in the merge.
     let queue = Mutex::new((0..plan.cells.len()).rev().collect::<Vec<_>>());
-    std::thread::scope(|s| {
-        for _ in 0..jobs {
-            s.spawn(|| {
-                while let Some(k) = queue.lock().expect("queue").pop() {
-                    if let Err(e) = cell(&out, &plan, k) {
-                        eprintln!("cell {}: failed: {e:#}", plan.cells[k].id);
+    std::thread::scope(|s| -> Result<()> {
+        for worker in 0..jobs {
+            // A cell runs here as it runs in a process of its own (an array task): on a stack
+            // the size of a main thread's, not a spawned thread's 2 MiB.
+            std::thread::Builder::new()
+                .name(format!("sweep-{worker}"))
+                .stack_size(CELL_STACK_BYTES)
+                .spawn_scoped(s, || {
+                    while let Some(k) = queue.lock().unwrap_or_else(|p| p.into_inner()).pop() {
+                        if let Err(e) = cell(&out, &plan, k) {
+                            eprintln!("cell {}: failed: {e:#}", plan.cells[k].id);
+                        }
                     }
-                }
-            });
+                })
+                .context("starting a sweep worker thread")?;
         }
-    });
+        Ok(())
+    })?;
     merge(&out)
 }
+
+/// The stack of a sweep worker thread: that of a Linux main thread (`ulimit -s`, 8 MiB).
+const CELL_STACK_BYTES: usize = 8 << 20;
 
 /// Runs cell `index` of the plan folder `dir` (skipped when its `cell.json` exists). On failure
 /// the cell's `error.txt` holds the error and no `cell.json` is written.
@@ -113,13 +123,31 @@ pub fn cell(dir: &Path, plan: &Plan, index: usize) -> Result<Cell> {
     if error.exists() {
         std::fs::remove_file(&error).with_context(|| format!("removing {}", error.display()))?;
     }
-    plan.cell(dir, index)
-        .and_then(|planned| run_cell(&planned, &cell_dir(dir, id)))
-        .inspect_err(|e| {
-            if let Err(w) = png::write_atomic(&error, &format!("{e:#}\n")) {
-                eprintln!("cell {id}: could not record its error: {w:#}");
-            }
-        })
+    guarded(|| {
+        plan.cell(dir, index)
+            .and_then(|planned| run_cell(&planned, &cell_dir(dir, id)))
+    })
+    .inspect_err(|e| {
+        if let Err(w) = png::write_atomic(&error, &format!("{e:#}\n")) {
+            eprintln!("cell {id}: could not record its error: {w:#}");
+        }
+    })
+}
+
+/// Runs `f`, a panic in it made an error: a panic is a bug, but it is this cell's, recorded as
+/// its failure (the panic hook has printed it), so that the other cells run and the merge names
+/// it.
+fn guarded<T>(f: impl FnOnce() -> Result<T>) -> Result<T> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "a panic without a message".into());
+        Err(anyhow::anyhow!(
+            "panicked (a bug of ufo-bench, please report it): {message}"
+        ))
+    })
 }
 
 /// Builds `sweep.md`, `sweep.csv` and the plots from the finished cells of the plan folder `dir`
@@ -212,6 +240,26 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_panic_in_a_cell_becomes_its_error_with_the_message() {
+        let text = guarded::<()>(|| panic!("index {} out of range", 7))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            text.contains("panicked") && text.contains("index 7 out of range"),
+            "{text}"
+        );
+        let text = guarded::<()>(|| panic!("a literal")).unwrap_err().to_string();
+        assert!(text.contains("a literal"), "{text}");
+        assert_eq!(guarded(|| Ok(3)).unwrap(), 3);
+        assert_eq!(
+            guarded::<()>(|| Err(anyhow::anyhow!("plain error")))
+                .unwrap_err()
+                .to_string(),
+            "plain error"
+        );
+    }
 
     #[test]
     fn a_failed_cell_leaves_its_error_and_no_result_and_the_merge_names_it() {
