@@ -414,9 +414,9 @@ pub struct TrainReport {
     /// validated.
     pub best_step: Option<usize>,
     pub stopped_early: bool,
-    /// Whether the validation flattened: an early stop, or less than 2% improvement of the
-    /// best validation loss and of the best validation mIoU over the last 30% of the run (at
-    /// least 4 validations).
+    /// Whether the validation flattened ([`plateaued`]): an early stop, or a least-squares line
+    /// through the validations of the last 30% of the run that gains less than 2% over them,
+    /// for the loss and for the mIoU.
     pub plateaued: bool,
     pub frames_seen: usize,
     pub wall_s: f64,
@@ -430,29 +430,66 @@ pub fn plateau_window_start(total: usize) -> usize {
 }
 
 /// The plateau test of [`TrainReport::plateaued`] on a validation curve of a run of `total`
-/// steps: the loss's best of the last 30% within 2% of its best before them, and the same for
-/// the mIoU where the validations have one (a network whose loss is flat within its noise
-/// while its mIoU climbs is still learning).
+/// steps: an early stop, or a [`plateau_trend`] under 2% for the loss and for the mIoU where
+/// the validations have one (a network whose loss is flat within its noise while its mIoU
+/// climbs is still learning).
 pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -> bool {
-    if stopped_early {
-        return true;
-    }
-    if validation.len() < 4 {
-        return false;
-    }
+    stopped_early
+        || plateau_trend(validation, total)
+            .is_some_and(|t| t.loss_gain < PLATEAU_GAIN && t.mean_iou_gain.is_none_or(|g| g < PLATEAU_GAIN))
+}
+
+/// The gain under which the last 30% of a run counts as flat: 2% of the validation's level.
+pub const PLATEAU_GAIN: f32 = 0.02;
+
+/// What the last 30% of a run brought, as fractions of the level at their start (positive:
+/// better; the loss's gain is its fall).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Trend {
+    pub loss_gain: f32,
+    /// Absent where a validation has no mIoU (reports written before it was recorded).
+    pub mean_iou_gain: Option<f32>,
+}
+
+/// The trend of a validation curve over the last 30% of a run of `total` steps: the
+/// least-squares line through the validations there (at least 3, and 4 in all), its rise from
+/// the window's start to `total` relative to its value at the start. A line, not the best
+/// validation against the best before: the best of several noisy validations rises with their
+/// noise alone (six draws of a noise of std s have a maximum about 1.3 s above their mean), so
+/// a curve flat within a 3% noise failed that test; the line's slope is unbiased.
+pub fn plateau_trend(validation: &[Validation], total: usize) -> Option<Trend> {
     let cut = plateau_window_start(total);
-    // Flat: the best `score` (higher is better) within 2% of its best up to `cut`.
-    let flat = |score: &dyn Fn(&Validation) -> f32| {
-        let early = validation
+    let window: Vec<&Validation> = validation.iter().filter(|v| v.step >= cut).collect();
+    if validation.len() < 4 || window.len() < 3 {
+        return None;
+    }
+    // Rise of the fitted line of `score` from `cut` to `total`, over its value at `cut`.
+    let gain = |score: &dyn Fn(&Validation) -> f64| -> Option<f32> {
+        let n = window.len() as f64;
+        let (mx, my) = window
             .iter()
-            .filter(|v| v.step <= cut)
-            .map(score)
-            .fold(f32::NEG_INFINITY, f32::max);
-        let best = validation.iter().map(score).fold(f32::NEG_INFINITY, f32::max);
-        early.is_finite() && (best - early) / early.abs().max(1e-9) < 0.02
+            .fold((0.0, 0.0), |(x, y), v| (x + v.step as f64 / n, y + score(v) / n));
+        let (sxy, sxx) = window.iter().fold((0.0, 0.0), |(xy, xx), v| {
+            let dx = v.step as f64 - mx;
+            (xy + dx * (score(v) - my), xx + dx * dx)
+        });
+        if sxx <= 0.0 || !my.is_finite() {
+            return None;
+        }
+        let slope = sxy / sxx;
+        let start = my + slope * (cut as f64 - mx);
+        Some((slope * (total - cut) as f64 / start.abs().max(1e-9)) as f32)
     };
-    let has_iou = validation.iter().all(|v| v.mean_iou.is_some());
-    flat(&|v| -v.loss) && (!has_iou || flat(&|v| v.mean_iou.unwrap_or(0.0)))
+    let loss_gain = gain(&|v| -(v.loss as f64))?;
+    let mean_iou_gain = if validation.iter().all(|v| v.mean_iou.is_some()) {
+        Some(gain(&|v| v.mean_iou.unwrap_or(0.0) as f64)?)
+    } else {
+        None
+    };
+    Some(Trend {
+        loss_gain,
+        mean_iou_gain,
+    })
 }
 
 #[derive(Serialize, Deserialize)]
@@ -1143,6 +1180,48 @@ mod tests {
         };
         assert!(!plateaued(&with_iou([0.1, 0.3, 0.40, 0.43, 0.45]), 100, false));
         assert!(plateaued(&with_iou([0.1, 0.3, 0.40, 0.40, 0.405]), 100, false));
+        // Hand-computed: the line through (70, -1.2), (90, -1.0), (100, -0.9) has slope 0.01
+        // and value -1.2 at step 70: it gains 0.3 over 30 steps, 25% of 1.2.
+        let t = plateau_trend(&falling, 100).expect("a trend");
+        assert!((t.loss_gain - 0.25).abs() < 1e-6, "{t:?}");
+        assert_eq!(t.mean_iou_gain, None);
+    }
+
+    #[test]
+    fn a_curve_flat_within_its_noise_is_flat_and_a_noisy_rise_is_not() {
+        let v = |ious: &[f32]| {
+            ious.iter()
+                .enumerate()
+                .map(|(k, &m)| Validation {
+                    step: 50 * (k + 1),
+                    loss: 1.0,
+                    mean_iou: Some(m),
+                })
+                .collect::<Vec<_>>()
+        };
+        // 20 validations of a 1,000-step run, the last 30% (steps 700-1000) at 34 +- 1.
+        let mut flat = vec![
+            0.20, 0.25, 0.28, 0.30, 0.31, 0.32, 0.33, 0.33, 0.34, 0.335, 0.34, 0.338, 0.34,
+        ];
+        flat.extend([0.335, 0.345, 0.350, 0.338, 0.344, 0.336, 0.342]);
+        // The best validation 0.350 is 2.9% above the best before step 700 (0.340): the test of
+        // the best against the best said "still improving".
+        assert!(plateaued(&v(&flat), 1000, false));
+        let gain = plateau_trend(&v(&flat), 1000)
+            .and_then(|t| t.mean_iou_gain)
+            .expect("gain");
+        assert!(gain.abs() < 0.02, "{gain}");
+        // The same noise on a rise of 0.34 -> 0.37 (8.8%) over the window.
+        let rising: Vec<f32> = flat
+            .iter()
+            .enumerate()
+            .map(|(k, &m)| if k >= 13 { m + 0.005 * (k - 13) as f32 } else { m })
+            .collect();
+        assert!(!plateaued(&v(&rising), 1000, false));
+        assert!(
+            plateau_trend(&v(&flat[..14]), 1000).is_none(),
+            "one validation in the window"
+        );
     }
 
     /// Hand-computed: counts 100, 400, 25, 0 (rest 0) have median 100 among the present

@@ -384,7 +384,7 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
         s.push_str(&format!(" {} {};", m.method, pct_stat(&m.protocol_bias)));
     }
     s.push_str(
-        "\n\nTraining (per seed: steps taken, the validation whose weights were kept, whether the validation's loss and mIoU flattened):\n\n",
+        "\n\nTraining (per seed: steps taken, the validation whose weights were kept, whether the validation's loss and mIoU flattened: the least-squares line through the validations of the last 30% of the run gains less than 2% over them):\n\n",
     );
     for m in rows {
         for r in &m.seeds {
@@ -397,13 +397,35 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
                 rep.frames_seen,
                 rep.frames_per_s,
                 kept_weights(&r.train),
-                if rep.plateaued { "flattened" } else { "still improving" },
+                flatness(rep),
                 m.method,
                 r.seed
             ));
         }
     }
     s
+}
+
+/// "flattened" or "still improving", with what the last 30% of the run gained: "flattened
+/// (last 30%: loss +0.4%, mIoU +1.1%)". An early stop is flat by its own test (no 1% gain of
+/// the best validation for the patience); the trend of its steps is printed beside it.
+fn flatness(rep: &ufo::train::TrainReport) -> String {
+    let verdict = if rep.plateaued { "flattened" } else { "still improving" };
+    let trend = ufo::train::plateau_trend(&rep.validation, rep.steps).map(|t| {
+        format!(
+            "loss {:+.1}%{}",
+            100.0 * t.loss_gain,
+            t.mean_iou_gain
+                .map(|g| format!(", mIoU {:+.1}%", 100.0 * g))
+                .unwrap_or_default()
+        )
+    });
+    match (rep.stopped_early, trend) {
+        (true, Some(t)) => format!("{verdict} (stopped early; last 30% of the steps taken: {t})"),
+        (true, None) => format!("{verdict} (stopped early)"),
+        (false, Some(t)) => format!("{verdict} (last 30%: {t})"),
+        (false, None) => verdict.to_string(),
+    }
 }
 
 /// Which weights a training kept: "step 640 (highest validation mIoU 31.2, loss 0.842)".
