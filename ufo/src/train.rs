@@ -439,6 +439,15 @@ pub fn plateaued(validation: &[Validation], total: usize, stopped_early: bool) -
             .is_some_and(|t| t.loss_gain < PLATEAU_GAIN && t.mean_iou_gain.is_none_or(|g| g < PLATEAU_GAIN))
 }
 
+/// Whether a run stops at `step`, `since_best` validations after its last gain: the patience
+/// spent, past `min_steps`, and the line through the validations of the last 30% so far flat
+/// ([`plateaued`], the rise projected over the whole window). The patience alone stops on a
+/// noisy high point that the later validations do not beat by `min_improvement`, while their
+/// line still rises.
+pub fn stops_early(cfg: &TrainConfig, since_best: usize, step: usize, validation: &[Validation]) -> bool {
+    cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && plateaued(validation, cfg.steps, false)
+}
+
 /// The gain under which the last 30% of a run counts as flat: 2% of the validation's level.
 pub const PLATEAU_GAIN: f32 = 0.02;
 
@@ -943,7 +952,7 @@ pub fn train(
     }
     let began = std::time::Instant::now();
     let mut step = start_step;
-    let mut stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && start_step >= cfg.min_steps;
+    let mut stopped_early = stops_early(cfg, since_best, start_step, &validations);
     let mut frames_this_run = 0usize;
     let held_out = if cfg.validate_every > 0 {
         validation_batches(net_cfg, cfg, validation)
@@ -1008,7 +1017,7 @@ pub fn train(
                     best_step = Some(step);
                     best = Some(weights_bytes(&model)?);
                 }
-                stopped_early = cfg.patience.is_some_and(|p| since_best >= p) && step >= cfg.min_steps && step < total;
+                stopped_early = step < total && stops_early(cfg, since_best, step, &validations);
             }
             on_step(StepReport {
                 step,
@@ -1185,6 +1194,42 @@ mod tests {
         let t = plateau_trend(&falling, 100).expect("a trend");
         assert!((t.loss_gain - 0.25).abs() < 1e-6, "{t:?}");
         assert_eq!(t.mean_iou_gain, None);
+    }
+
+    #[test]
+    fn an_early_stop_needs_the_patience_spent_and_a_flat_line() {
+        let cfg = TrainConfig {
+            patience: Some(2),
+            min_steps: 70,
+            ..TrainConfig::tiny(100)
+        };
+        let v = |ious: &[f32]| {
+            ious.iter()
+                .enumerate()
+                .map(|(k, &m)| Validation {
+                    step: 10 * (k + 1),
+                    loss: 1.0,
+                    mean_iou: Some(m),
+                })
+                .collect::<Vec<_>>()
+        };
+        // A high point at step 70 (0.40), then 0.36, 0.37, 0.38: the best not beaten for 3
+        // validations, but the line through steps 70-100 does not rise (0.40 is its start).
+        let dip = v(&[0.1, 0.2, 0.3, 0.32, 0.34, 0.35, 0.40, 0.36, 0.37, 0.38]);
+        // A dip after the high point and a recovery to 0.403 (not a 1% gain over 0.40): the
+        // line rises 4% over the window.
+        let rising = v(&[0.1, 0.2, 0.3, 0.32, 0.34, 0.35, 0.40, 0.33, 0.37, 0.403]);
+        let flat = v(&[0.1, 0.2, 0.3, 0.32, 0.34, 0.35, 0.36, 0.36, 0.361, 0.36]);
+        assert!(stops_early(&cfg, 3, 100, &dip));
+        assert!(stops_early(&cfg, 3, 100, &flat));
+        assert!(!stops_early(&cfg, 3, 100, &rising), "the line still rises");
+        assert!(!stops_early(&cfg, 1, 100, &flat), "the patience is not spent");
+        assert!(!stops_early(&cfg, 3, 60, &flat[..6]), "before min_steps");
+        let patient = TrainConfig {
+            patience: None,
+            ..cfg.clone()
+        };
+        assert!(!stops_early(&patient, 9, 100, &flat), "no patience, no early stop");
     }
 
     #[test]
