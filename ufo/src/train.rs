@@ -84,6 +84,14 @@ pub const FAST_BATCH: usize = 2;
 /// predicted where there is none). Overall accuracy falls by 1.5-2 points at 0.5.
 pub const FAST_CLASS_WEIGHTS: f32 = 0.5;
 
+/// Precise-BN batches of [`TrainConfig::fast`]: 32 frames, as the paper configuration's 4
+/// batches of 8. Over 4 batches of 2 frames the statistics alone moved a validation by as much
+/// as the validations moved from one to the next late in a run: the default run's UFO seed
+/// 1007 (kept weights of step 1,060), its statistics from 4 batches at 6 different steps,
+/// validation loss 1.216-1.328 and mIoU 33.3-35.7; from 16 batches, 1.233-1.266 and
+/// 35.3-35.6. The batches are the last steps' own, so more of them cost nothing.
+pub const FAST_PRECISE_BN_BATCHES: usize = 16;
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -190,6 +198,7 @@ impl TrainConfig {
             validate_every: (steps / 20).max(1),
             patience: Some(5),
             min_steps: plateau_window_start(steps),
+            precise_bn_batches: FAST_PRECISE_BN_BATCHES,
             ..TrainConfig::paper(8)
         }
     }
@@ -777,7 +786,13 @@ pub fn bn_momentum(cfg: &TrainConfig, step: usize) -> f64 {
 
 /// Replaces BatchNorm's running statistics by the mean of `cfg.precise_bn_batches` training
 /// batches' statistics under the current weights (training-mode forwards, no backward).
-fn precise_batch_norm(model: &FusionNet, net_cfg: &NetConfig, cfg: &TrainConfig, samples: &[TrainSample], step: usize) {
+pub fn precise_batch_norm(
+    model: &FusionNet,
+    net_cfg: &NetConfig,
+    cfg: &TrainConfig,
+    samples: &[TrainSample],
+    step: usize,
+) {
     let _timer = profile::Timer::new(|| "train: precise BatchNorm".into());
     for k in 0..cfg.precise_bn_batches {
         let batch = batch_of(cfg, samples.len(), step + k);

@@ -397,7 +397,7 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
                 rep.frames_seen,
                 rep.frames_per_s,
                 kept_weights(&r.train),
-                flatness(rep),
+                flatness(rep, r.train.train.steps),
                 m.method,
                 r.seed
             ));
@@ -407,11 +407,11 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
 }
 
 /// "flattened" or "still improving", with what the last 30% of the run gained: "flattened
-/// (last 30%: loss +0.4%, mIoU +1.1%)". An early stop is flat by its own test (no 1% gain of
-/// the best validation for the patience); the trend of its steps is printed beside it.
-fn flatness(rep: &ufo::train::TrainReport) -> String {
+/// (last 30%: loss +0.4%, mIoU +1.1%)". The last 30% are those of the budget `budget`, the
+/// window the early stop tested ([`ufo::train::stops_early`]), also for a run stopped early.
+fn flatness(rep: &ufo::train::TrainReport, budget: usize) -> String {
     let verdict = if rep.plateaued { "flattened" } else { "still improving" };
-    let trend = ufo::train::plateau_trend(&rep.validation, rep.steps).map(|t| {
+    let trend = ufo::train::plateau_trend(&rep.validation, budget).map(|t| {
         format!(
             "loss {:+.1}%{}",
             100.0 * t.loss_gain,
@@ -421,7 +421,7 @@ fn flatness(rep: &ufo::train::TrainReport) -> String {
         )
     });
     match (rep.stopped_early, trend) {
-        (true, Some(t)) => format!("{verdict} (stopped early; last 30% of the steps taken: {t})"),
+        (true, Some(t)) => format!("{verdict} (stopped early; last 30% of the budget: {t})"),
         (true, None) => format!("{verdict} (stopped early)"),
         (false, Some(t)) => format!("{verdict} (last 30%: {t})"),
         (false, None) => verdict.to_string(),
