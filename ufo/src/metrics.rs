@@ -62,6 +62,20 @@ impl ConfusionMatrix {
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
     }
 
+    /// Mean IoU over the classes the truth has cells of: the same classes for every method
+    /// scored against that truth on those cells, whatever each predicts. A class only
+    /// predicted still costs its false positives (they are false negatives of the classes the
+    /// truth has there), but does not change which classes the mean runs over: with
+    /// [`ConfusionMatrix::mean_iou`] 7 cells of a class the truth lacks, of 1.28 million, add
+    /// a 0 to the mean (a pseudo-label audit went from 38.8 to 34.9 on them).
+    pub fn mean_iou_truth_classes(&self) -> Option<f64> {
+        let v: Vec<f64> = (0..Class::COUNT)
+            .filter(|&k| self.counts[k].iter().sum::<u64>() > 0)
+            .filter_map(|k| self.iou(Class::ALL[k]))
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
     /// Mean IoU over all K classes, an absent class counting 0: semantic-kitti-api's
     /// convention (`np_ioueval.py` divides by `union + 1e-15`). `None` when nothing was scored.
     pub fn mean_iou_all_classes(&self) -> Option<f64> {
@@ -146,10 +160,30 @@ mod tests {
         // Classes absent from both are n/a, not 0 or 1.
         assert_eq!(m.iou(Class::Bush), None);
         assert!((m.mean_iou().expect("miou") - (42.0 / 48.0 + 1.0 / 7.0) / 2.0).abs() < 1e-12);
+        // The truth has both classes here, so the same mean.
+        assert!((m.mean_iou_truth_classes().expect("truth") - (42.0 / 48.0 + 1.0 / 7.0) / 2.0).abs() < 1e-12);
         // semantic-kitti-api averages over every class, absent ones at 0.
         assert!((m.mean_iou_all_classes().expect("all") - (42.0 / 48.0 + 1.0 / 7.0) / 10.0).abs() < 1e-12);
         // Mean precision: class 0: 42/45, class 1: 1/4.
         assert!((m.mean_precision().expect("mp") - (42.0 / 45.0 + 0.25) / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_class_only_predicted_counts_its_cells_but_not_in_the_truths_mean() {
+        // Truth: 6 grass (4), 4 road (3). Prediction: one grass cell as dynamic (1), one road
+        // cell as grass.
+        let truth = [4, 4, 4, 4, 4, 4, 3, 3, 3, 3];
+        let pred = [4, 4, 4, 4, 4, 1, 3, 3, 3, 4];
+        let mut m = ConfusionMatrix::default();
+        m.add(&truth, &pred);
+        let (grass, road) = (5.0 / 7.0, 3.0 / 4.0);
+        assert!((m.iou(Class::Grass).expect("grass") - grass).abs() < 1e-12);
+        assert!((m.iou(Class::Road).expect("road") - road).abs() < 1e-12);
+        assert_eq!(m.iou(Class::Dynamic), Some(0.0));
+        assert!((m.mean_iou().expect("present") - (grass + road) / 3.0).abs() < 1e-12);
+        assert!((m.mean_iou_truth_classes().expect("truth") - (grass + road) / 2.0).abs() < 1e-12);
+        assert!((m.mean_iou_all_classes().expect("all") - (grass + road) / 10.0).abs() < 1e-12);
+        assert_eq!(ConfusionMatrix::default().mean_iou_truth_classes(), None);
     }
 
     #[test]

@@ -72,6 +72,7 @@ impl Lead {
 pub struct RowStats {
     pub accuracy: Stat,
     pub mean_iou: Stat,
+    pub mean_iou_truth_classes: Stat,
     pub mean_iou_all_classes: Stat,
     pub iou: Vec<Stat>,
 }
@@ -81,6 +82,7 @@ impl RowStats {
         RowStats {
             accuracy: Stat::of(scores.clone().map(|s| s.accuracy)),
             mean_iou: Stat::of(scores.clone().map(|s| s.mean_iou)),
+            mean_iou_truth_classes: Stat::of(scores.clone().map(|s| s.mean_iou_truth_classes)),
             mean_iou_all_classes: Stat::of(scores.clone().map(|s| s.mean_iou_all_classes)),
             iou: (0..Class::COUNT)
                 .map(|k| Stat::of(scores.clone().map(|s| s.iou[k])))

@@ -22,6 +22,11 @@ pub struct Score {
     pub accuracy: Option<f64>,
     /// Mean IoU over the classes present in truth or prediction (absent ones are n/a).
     pub mean_iou: Option<f64>,
+    /// Mean IoU over the classes the truth has cells of: the same classes for every method
+    /// (a class only predicted is not added to the mean as a 0). Absent from files written
+    /// before it existed.
+    #[serde(default)]
+    pub mean_iou_truth_classes: Option<f64>,
     /// Mean IoU over all 10 classes, absent ones at 0 (semantic-kitti-api's convention).
     pub mean_iou_all_classes: Option<f64>,
     /// Mean precision: what BEVNet's code calls "acc".
@@ -38,6 +43,7 @@ impl Score {
         Score {
             accuracy: m.overall_accuracy(),
             mean_iou: m.mean_iou(),
+            mean_iou_truth_classes: m.mean_iou_truth_classes(),
             mean_iou_all_classes: m.mean_iou_all_classes(),
             mean_precision: m.mean_precision(),
             iou: Class::ALL.iter().map(|&c| m.iou(c)).collect(),
@@ -387,6 +393,10 @@ mod tests {
         assert_eq!(s.exact_observed.confusion.counts, audit.vs_world.counts);
         assert_eq!(s.exact_observed.accuracy, report.accuracy_vs_world);
         assert_eq!(s.exact_observed.mean_iou, report.mean_iou_vs_world);
+        assert_eq!(
+            s.exact_observed.mean_iou_truth_classes,
+            report.mean_iou_vs_world_truth_classes
+        );
         let acc = report.accuracy_vs_world.expect("accuracy");
         assert!(acc > 0.5 && acc < 0.6, "about half the cells agree: {acc}");
         let aggregated = s.exact_aggregated.as_ref().expect("aggregated row");

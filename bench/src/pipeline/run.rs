@@ -370,7 +370,9 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
          world truth where no pseudo-label is (scene completion); \
          `exact aggregated` = the paper's aggregation fed with exact point labels. Acc = overall accuracy \
          (sum TP / sum (TP + FP)); mIoU over the classes present in truth or prediction (the headline); mIoU \
-         (10 classes) counts absent classes as 0, as semantic-kitti-api does. Per-class IoU are means over seeds; \
+         (truth's classes) over the classes the row's truth has cells of (a class only predicted costs its \
+         false positives but adds no 0 to the mean); mIoU (10 classes) counts absent classes as 0, as \
+         semantic-kitti-api does. Per-class IoU are means over seeds; \
          n/a = class absent. Confusion matrices of every row and seed are in `metrics.json`, every prediction \
          in `predictions/METHOD/seed-S/SEQUENCE.safetensors`.\n\n",
     );
@@ -444,17 +446,18 @@ fn kept_weights(t: &TrainSummary) -> String {
 /// The pseudo-label audit, one row per sequence.
 pub fn audit_table(audit: &[SequenceAudit]) -> String {
     let mut s = String::from(
-        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns below the floor, fixed crop: mean | max | terrain crop: mean | max | above the top, fixed | terrain |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | mIoU (truth's classes) | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns below the floor, fixed crop: mean | max | terrain crop: mean | max | above the top, fixed | terrain |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for a in audit {
         let (r, v) = (&a.audit, &a.visible_only);
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             a.sequence,
             pct(r.accuracy_vs_exact_aggregated),
             pct(r.mean_iou_vs_exact_aggregated),
             pct(r.accuracy_vs_world),
             pct(r.mean_iou_vs_world),
+            pct(r.mean_iou_vs_world_truth_classes),
             r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
             pct(v.accuracy_vs_world),
             pct(v.mean_iou_vs_world),

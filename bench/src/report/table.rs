@@ -83,20 +83,21 @@ pub fn truths(m: &MethodResult) -> Vec<(&'static str, &RowStats)> {
 
 /// The paper's Table I layout: one row per method and truth, mean ± std over seeds.
 pub fn table(methods: &[&MethodResult]) -> String {
-    let mut s = String::from("| method | truth | Acc | mIoU | mIoU (10 classes) |");
+    let mut s = String::from("| method | truth | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) |");
     for c in Class::ALL {
         s.push_str(&format!(" {} |", c.name()));
     }
-    s.push_str("\n|---|---|---|---|---|");
+    s.push_str("\n|---|---|---|---|---|---|");
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
     for m in methods {
         for (truth, r) in truths(m) {
             s.push_str(&format!(
-                "| {} | {truth} | {} | {} | {} |",
+                "| {} | {truth} | {} | {} | {} | {} |",
                 m.method,
                 pct_stat(&r.accuracy),
                 pct_stat(&r.mean_iou),
+                pct_stat(&r.mean_iou_truth_classes),
                 pct_stat(&r.mean_iou_all_classes)
             ));
             for v in &r.iou {
@@ -110,11 +111,11 @@ pub fn table(methods: &[&MethodResult]) -> String {
 
 /// Table I of one seed's prediction (what `predict` prints).
 pub fn table_one(p: &PredictSummary) -> String {
-    let mut s = String::from("| truth | Acc | mIoU | mIoU (10 classes) | cells |");
+    let mut s = String::from("| truth | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) | cells |");
     for c in Class::ALL {
         s.push_str(&format!(" {} |", c.name()));
     }
-    s.push_str("\n|---|---|---|---|---|");
+    s.push_str("\n|---|---|---|---|---|---|");
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
     let sc = &p.scores;
@@ -127,9 +128,10 @@ pub fn table_one(p: &PredictSummary) -> String {
     );
     for (truth, score) in rows {
         s.push_str(&format!(
-            "| {truth} | {} | {} | {} | {} |",
+            "| {truth} | {} | {} | {} | {} | {} |",
             pct(score.accuracy),
             pct(score.mean_iou),
+            pct(score.mean_iou_truth_classes),
             pct(score.mean_iou_all_classes),
             score.cells
         ));

@@ -30,6 +30,10 @@ pub struct AuditReport {
     pub mean_iou_vs_exact_aggregated: Option<f64>,
     pub accuracy_vs_world: Option<f64>,
     pub mean_iou_vs_world: Option<f64>,
+    /// The same over the classes the world truth has cells of
+    /// ([`ConfusionMatrix::mean_iou_truth_classes`]): a few cells of a class the truth lacks
+    /// do not add a 0 to the mean.
+    pub mean_iou_vs_world_truth_classes: Option<f64>,
     /// IoU per class against the world truth (`None`: absent from both).
     pub iou_vs_world: Vec<(String, Option<f64>)>,
     /// AUROC of the uncertainty for "the pseudo-label disagrees with the world truth".
@@ -72,6 +76,7 @@ impl Audit {
             mean_iou_vs_exact_aggregated: self.vs_exact_aggregated.mean_iou(),
             accuracy_vs_world: self.vs_world.overall_accuracy(),
             mean_iou_vs_world: self.vs_world.mean_iou(),
+            mean_iou_vs_world_truth_classes: self.vs_world.mean_iou_truth_classes(),
             iou_vs_world: Class::ALL
                 .iter()
                 .map(|&c| (c.name().to_string(), self.vs_world.iou(c)))
