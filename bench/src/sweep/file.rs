@@ -64,6 +64,13 @@ pub struct MethodScores {
     pub accuracy_exact: Option<f64>,
     pub mean_iou_pseudo_std: Option<f64>,
     pub mean_iou_exact_std: Option<f64>,
+    /// The means of the mIoU over the truth's classes
+    /// ([`ufo::metrics::ConfusionMatrix::mean_iou_truth_classes`]), pseudo and exact; absent
+    /// from cells written before it existed.
+    #[serde(default)]
+    pub mean_iou_pseudo_truth_classes: Option<f64>,
+    #[serde(default)]
+    pub mean_iou_exact_truth_classes: Option<f64>,
 }
 
 /// What a finished cell keeps (`cells/ID/cell.json`).
@@ -78,6 +85,9 @@ pub struct Cell {
     /// Pseudo-label accuracy and mIoU against the exact world truth, eval sequences.
     pub pseudo_accuracy: Option<f64>,
     pub pseudo_miou: Option<f64>,
+    /// The same mIoU over the classes the world truth has cells of.
+    #[serde(default)]
+    pub pseudo_miou_truth_classes: Option<f64>,
     /// With the segmentation network: its held-out mIoU on the images and the colour
     /// classifier's (`pseudo/segmentation.json`).
     #[serde(default)]

@@ -100,6 +100,8 @@ mod tests {
             accuracy_exact: None,
             mean_iou_pseudo_std: s,
             mean_iou_exact_std: None,
+            mean_iou_pseudo_truth_classes: None,
+            mean_iou_exact_truth_classes: None,
         };
         Cell {
             id: id.into(),
@@ -108,6 +110,7 @@ mod tests {
             converged: true,
             pseudo_accuracy: pseudo,
             pseudo_miou: None,
+            pseudo_miou_truth_classes: None,
             segmentation_miou: None,
             colour_classifier_miou: None,
         }

@@ -225,11 +225,14 @@ pub fn run_cell(cell: &PlannedCell, dir: &Path) -> Result<Cell> {
                 accuracy_exact: m.exact_observed.accuracy.mean,
                 mean_iou_pseudo_std: m.pseudo.mean_iou.std,
                 mean_iou_exact_std: m.exact_observed.mean_iou.std,
+                mean_iou_pseudo_truth_classes: m.pseudo.mean_iou_truth_classes.mean,
+                mean_iou_exact_truth_classes: m.exact_observed.mean_iou_truth_classes.mean,
             })
             .collect(),
         converged: r.converged,
         pseudo_accuracy: mean(&|a| a.audit.accuracy_vs_world),
         pseudo_miou: mean(&|a| a.audit.mean_iou_vs_world),
+        pseudo_miou_truth_classes: mean(&|a| a.audit.mean_iou_vs_world_truth_classes),
         segmentation_miou: segmentation.as_ref().and_then(|s| s.held_out_mean_iou),
         colour_classifier_miou: segmentation.as_ref().and_then(|s| s.colour_classifier_mean_iou),
     };

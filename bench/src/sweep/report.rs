@@ -22,10 +22,13 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
         md.push_str(&format!(
             " {m} mIoU pseudo | {m} Acc pseudo | {m} mIoU exact | {m} Acc exact |"
         ));
-        csv.push_str(&format!(",{m}_miou_pseudo,{m}_acc_pseudo,{m}_miou_exact,{m}_acc_exact"));
+        csv.push_str(&format!(
+            ",{m}_miou_pseudo,{m}_acc_pseudo,{m}_miou_exact,{m}_acc_exact,\
+             {m}_miou_pseudo_truth_classes,{m}_miou_exact_truth_classes"
+        ));
     }
     md.push_str(" pseudo-label Acc | pseudo-label mIoU | image seg. mIoU | colour classifier mIoU |\n|");
-    csv.push_str(",pseudo_acc,pseudo_miou,segmentation_miou,colour_classifier_miou\n");
+    csv.push_str(",pseudo_acc,pseudo_miou,pseudo_miou_truth_classes,segmentation_miou,colour_classifier_miou\n");
     md.push_str(&"---|".repeat(fields.len() + 4 * methods.len() + 4));
     md.push('\n');
     let num = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
@@ -41,11 +44,13 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
                 pct(m.accuracy_exact)
             ));
             csv.push_str(&format!(
-                ",{},{},{},{}",
+                ",{},{},{},{},{},{}",
                 num(m.mean_iou_pseudo),
                 num(m.accuracy_pseudo),
                 num(m.mean_iou_exact),
-                num(m.accuracy_exact)
+                num(m.accuracy_exact),
+                num(m.mean_iou_pseudo_truth_classes),
+                num(m.mean_iou_exact_truth_classes)
             ));
         }
         md.push_str(&format!(
@@ -56,9 +61,10 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
             pct(c.colour_classifier_miou)
         ));
         csv.push_str(&format!(
-            ",{},{},{},{}\n",
+            ",{},{},{},{},{}\n",
             num(c.pseudo_accuracy),
             num(c.pseudo_miou),
+            num(c.pseudo_miou_truth_classes),
             num(c.segmentation_miou),
             num(c.colour_classifier_miou)
         ));
@@ -139,4 +145,59 @@ pub fn report(axes: &[PlanAxis], cells: &[Cell], out: &Path) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sweep::file::MethodScores;
+
+    #[test]
+    fn the_csv_has_every_figure_of_a_cell_under_its_name() {
+        let ufo = |v: f64| MethodScores {
+            method: "ufo".into(),
+            mean_iou_pseudo: Some(v),
+            accuracy_pseudo: Some(0.5),
+            mean_iou_exact: Some(v / 2.0),
+            accuracy_exact: None,
+            mean_iou_pseudo_std: None,
+            mean_iou_exact_std: None,
+            mean_iou_pseudo_truth_classes: Some(v + 0.125),
+            mean_iou_exact_truth_classes: None,
+        };
+        let cell = |beams: &str, v: f64| Cell {
+            id: format!("beams-{beams}"),
+            values: vec![beams.into()],
+            methods: vec![ufo(v)],
+            converged: true,
+            pseudo_accuracy: Some(0.75),
+            pseudo_miou: Some(0.25),
+            pseudo_miou_truth_classes: Some(0.375),
+            segmentation_miou: None,
+            colour_classifier_miou: None,
+        };
+        let axes = [PlanAxis {
+            field: "sensors.lidar.beams".into(),
+            values: vec!["32".into(), "64".into()],
+        }];
+        let dir = crate::scratch("sweep-report-csv");
+        report(&axes, &[cell("32", 0.25), cell("64", 0.5)], &dir).expect("report");
+        let csv = std::fs::read_to_string(dir.join("sweep.csv")).expect("sweep.csv");
+        let lines: Vec<&str> = csv.lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "sensors.lidar.beams,ufo_miou_pseudo,ufo_acc_pseudo,ufo_miou_exact,ufo_acc_exact,\
+                 ufo_miou_pseudo_truth_classes,ufo_miou_exact_truth_classes,pseudo_acc,pseudo_miou,\
+                 pseudo_miou_truth_classes,segmentation_miou,colour_classifier_miou",
+                "32,0.2500,0.5000,0.1250,,0.3750,,0.7500,0.2500,0.3750,,",
+                "64,0.5000,0.5000,0.2500,,0.6250,,0.7500,0.2500,0.3750,,",
+            ]
+        );
+        for truth in ["pseudo", "exact"] {
+            let plot = dir.join(format!("plot_sensors_lidar_beams_{truth}.png"));
+            assert!(plot.exists(), "{} missing", plot.display());
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
