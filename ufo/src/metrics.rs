@@ -58,8 +58,7 @@ impl ConfusionMatrix {
 
     /// Mean IoU over the classes that have one (absent classes are not scored as 0 or 1).
     pub fn mean_iou(&self) -> Option<f64> {
-        let v: Vec<f64> = Class::ALL.iter().filter_map(|&c| self.iou(c)).collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        mean(Class::ALL.iter().filter_map(|&c| self.iou(c)))
     }
 
     /// Mean IoU over the classes the truth has cells of: the same classes for every method
@@ -69,11 +68,11 @@ impl ConfusionMatrix {
     /// [`ConfusionMatrix::mean_iou`] 7 cells of a class the truth lacks, of 1.28 million, add
     /// a 0 to the mean (a pseudo-label audit went from 38.8 to 34.9 on them).
     pub fn mean_iou_truth_classes(&self) -> Option<f64> {
-        let v: Vec<f64> = (0..Class::COUNT)
-            .filter(|&k| self.counts[k].iter().sum::<u64>() > 0)
-            .filter_map(|k| self.iou(Class::ALL[k]))
-            .collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        mean(
+            (0..Class::COUNT)
+                .filter(|&k| self.counts[k].iter().sum::<u64>() > 0)
+                .filter_map(|k| self.iou(Class::ALL[k])),
+        )
     }
 
     /// Mean IoU over all K classes, an absent class counting 0: semantic-kitti-api's
@@ -92,19 +91,22 @@ impl ConfusionMatrix {
 
     /// Mean precision over predicted classes: what BEVNet's code reports as "acc".
     pub fn mean_precision(&self) -> Option<f64> {
-        let v: Vec<f64> = (0..Class::COUNT)
-            .filter_map(|k| {
-                let (tp, fp, _) = self.tp_fp_fn(k);
-                (tp + fp > 0).then(|| tp as f64 / (tp + fp) as f64)
-            })
-            .collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        mean((0..Class::COUNT).filter_map(|k| {
+            let (tp, fp, _) = self.tp_fp_fn(k);
+            (tp + fp > 0).then(|| tp as f64 / (tp + fp) as f64)
+        }))
     }
 
     /// Cells scored.
     pub fn total(&self) -> u64 {
         self.counts.iter().flatten().sum()
     }
+}
+
+/// The mean of `values`, `None` when there are none (the per-class means above).
+fn mean(values: impl Iterator<Item = f64>) -> Option<f64> {
+    let v: Vec<f64> = values.collect();
+    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
 }
 
 /// Area under the ROC curve of `score` for predicting `positive` (ties count one half).
