@@ -39,6 +39,8 @@ pub struct CandidateRay {
     pub u: [f32; 2],
     pub h: f32,
     pub s_offset_m: f32,
+    /// Whether the ray's origin lies inside the terrain's grid above its surface.
+    pub origin_above_terrain: bool,
 }
 
 /// Per-thread scratch of candidate gathering.
@@ -161,5 +163,105 @@ impl PrimitiveGrid {
             zmax = zmax.max(c.aabb.maxs.z);
             c.zmax_from_here = zmax;
         }
+    }
+}
+
+/// Whether a ray from `origin` whose horizontal part runs along the unit `u` and strays from
+/// it by at most `lateral_per_m` metres per metre (forwards only) may meet `aabb`: false only
+/// when a vertical plane separates the box from every such ray (all four corners of its
+/// footprint behind the origin, or beyond one edge of the wedge by more than a centimetre).
+/// Lets a LiDAR column skip the actors on the other sides of the vehicle. (Narrowing a
+/// chunk's object candidates to each column's own wedge the same way halved the slab tests of
+/// the forest bench's scan, 1.19 M to 0.60 M, and saved no time: not done.)
+pub fn box_may_meet_wedge(aabb: &Aabb, origin: Vector, u: [f32; 2], lateral_per_m: f32) -> bool {
+    const MARGIN_M: f32 = 0.01;
+    let (mut behind, mut left, mut right) = (true, true, true);
+    for x in [aabb.mins.x, aabb.maxs.x] {
+        for y in [aabb.mins.y, aabb.maxs.y] {
+            let (dx, dy) = (x - origin.x, y - origin.y);
+            let s = dx * u[0] + dy * u[1];
+            let d = dx * u[1] - dy * u[0];
+            behind &= s < -MARGIN_M;
+            left &= d > lateral_per_m * s.max(0.0) + MARGIN_M;
+            right &= d < -lateral_per_m * s.max(0.0) - MARGIN_M;
+        }
+    }
+    !(behind || left || right)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn unit_box(cx: f32, cy: f32) -> Aabb {
+        Aabb::new(
+            Vector::new(cx - 0.5, cy - 0.5, 0.0),
+            Vector::new(cx + 0.5, cy + 0.5, 2.0),
+        )
+    }
+
+    #[test]
+    fn a_box_is_left_out_only_beside_or_behind_the_wedge() {
+        let o = Vector::new(0.0, 0.0, 1.0);
+        let along_x = [1.0, 0.0];
+        // Ahead on the line, and ahead within the spread (10 m out, 1 m aside: 0.05 per metre
+        // reaches 0.5 m, the box's near edge).
+        assert!(box_may_meet_wedge(&unit_box(10.0, 0.0), o, along_x, 0.0));
+        assert!(box_may_meet_wedge(&unit_box(10.0, 1.0), o, along_x, 0.05));
+        // Beside the wedge on either side: 10 m out, 2 m aside, spread 0.1 reaches 1 m < 1.5 m.
+        assert!(!box_may_meet_wedge(&unit_box(10.0, 2.0), o, along_x, 0.1));
+        assert!(!box_may_meet_wedge(&unit_box(10.0, -2.0), o, along_x, 0.1));
+        // A spread of 0.2 reaches 2 m there: the box's near edge is inside.
+        assert!(box_may_meet_wedge(&unit_box(10.0, 2.0), o, along_x, 0.2));
+        // Behind, and a box around the origin (which every ray starts in).
+        assert!(!box_may_meet_wedge(&unit_box(-3.0, 0.0), o, along_x, 0.5));
+        assert!(box_may_meet_wedge(&unit_box(0.0, 0.0), o, along_x, 0.0));
+        // The same box seen along the other diagonal.
+        let diagonal = [std::f32::consts::FRAC_1_SQRT_2, std::f32::consts::FRAC_1_SQRT_2];
+        assert!(box_may_meet_wedge(&unit_box(7.0, 7.0), o, diagonal, 0.0));
+        assert!(!box_may_meet_wedge(&unit_box(7.0, -7.0), o, diagonal, 0.5));
+    }
+
+    #[test]
+    fn no_ray_of_the_wedge_enters_a_box_it_leaves_out() {
+        // Random boxes and random rays inside random wedges: whenever a ray's horizontal path
+        // crosses a box's footprint, the box was kept.
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut crossed = 0;
+        for _ in 0..20_000 {
+            let o = Vector::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0), 0.0);
+            let a: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+            let u = [a.cos(), a.sin()];
+            let lateral: f32 = rng.random_range(0.0..0.3);
+            let w = rng.random_range(-lateral..=lateral);
+            let dir = [u[0] - w * u[1], u[1] + w * u[0]];
+            let (cx, cy) = (rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+            let half = rng.random_range(0.1..3.0);
+            let b = Aabb::new(
+                Vector::new(cx - half, cy - half, 0.0),
+                Vector::new(cx + half, cy + half, 1.0),
+            );
+            // The 2D slab test of the ray (forwards) against the footprint.
+            let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+            for (k, (lo, hi)) in [(b.mins.x, b.maxs.x), (b.mins.y, b.maxs.y)].into_iter().enumerate() {
+                let (p, d) = ([o.x, o.y][k], dir[k]);
+                if d.abs() < 1e-9 {
+                    if p < lo || p > hi {
+                        t1 = -1.0;
+                    }
+                    continue;
+                }
+                let (x, y) = ((lo - p) / d, (hi - p) / d);
+                t0 = t0.max(x.min(y));
+                t1 = t1.min(x.max(y));
+            }
+            if t0 <= t1 {
+                crossed += 1;
+                assert!(box_may_meet_wedge(&b, o, u, lateral), "{b:?} {o:?} {u:?} {lateral} {w}");
+            }
+        }
+        assert!(crossed > 500, "{crossed} crossings");
     }
 }

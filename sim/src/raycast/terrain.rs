@@ -199,7 +199,14 @@ impl TerrainRaycaster {
     /// single precision); such an answer must not bound the ring above it.
     pub fn implausible(&self, ray: &Ray, hit: Option<(f32, Vector, u32)>, limit: f32) -> bool {
         let o = ray.origin;
-        if !self.height_at(o.x, o.y).is_some_and(|z| o.z > z) {
+        let above = self.height_at(o.x, o.y).is_some_and(|z| o.z > z);
+        self.implausible_from(above, ray, hit, limit)
+    }
+
+    /// As [`TerrainRaycaster::implausible`], told whether the ray's origin lies inside the grid
+    /// above the surface (the rays of a LiDAR column share it: one lookup a column).
+    pub fn implausible_from(&self, origin_above: bool, ray: &Ray, hit: Option<(f32, Vector, u32)>, limit: f32) -> bool {
+        if !origin_above {
             return false;
         }
         match hit {
@@ -275,12 +282,25 @@ impl TerrainRaycaster {
         );
         let top = self.levels.len() - 1;
         let (nbx, nby) = (self.levels[top].nbx, self.levels[top].nby);
-        self.walk(top, &lr, t0, t1, [0, nbx, 0, nby])
+        let range = [0, nbx, 0, nby];
+        if top == 0 {
+            self.walk::<true>(top, &lr, t0, t1, range)
+        } else {
+            self.walk::<false>(top, &lr, t0, t1, range)
+        }
     }
 
     /// Front-to-back DDA over the blocks of `level` inside `range` (block indices
-    /// [x0, x1) x [y0, y1)) for t in [t0, t1].
-    fn walk(&self, level: usize, ray: &LocalRay, t0: f32, t1: f32, range: [usize; 4]) -> Option<(f32, Vector, u32)> {
+    /// [x0, x1) x [y0, y1)) for t in [t0, t1]. `LEAF`: whether `level` is the leaf level (0),
+    /// so that each level's loop is compiled without the other's branches.
+    fn walk<const LEAF: bool>(
+        &self,
+        level: usize,
+        ray: &LocalRay,
+        t0: f32,
+        t1: f32,
+        range: [usize; 4],
+    ) -> Option<(f32, Vector, u32)> {
         let lv = &self.levels[level];
         let (size, inv_size) = (lv.size_m, lv.inv_size);
         // Truncation is floor for p >= 0 and lands on the range's start for p < 0 after the
@@ -303,7 +323,7 @@ impl TerrainRaycaster {
         let mut ta = t0;
         loop {
             let tb = tx.min(ty).min(t1);
-            let leaf = (level == 0).then(|| &self.corners[tiled(self.tiles_x, bx, by)]);
+            let leaf = LEAF.then(|| &self.corners[tiled(self.tiles_x, bx, by)]);
             let mm = match leaf {
                 Some(h) => min_max(h),
                 None => lv.min_max[by * lv.nbx + bx],
@@ -320,7 +340,11 @@ impl TerrainRaycaster {
                         by * FANOUT,
                         ((by + 1) * FANOUT).min(below.nby),
                     ];
-                    self.walk(level - 1, ray, ta, tb, child)
+                    if level == 1 {
+                        self.walk::<true>(0, ray, ta, tb, child)
+                    } else {
+                        self.walk::<false>(level - 1, ray, ta, tb, child)
+                    }
                 };
                 if hit.is_some() {
                     return hit;

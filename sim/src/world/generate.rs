@@ -11,6 +11,8 @@ use rayon::prelude::*;
 
 use crate::class::Class;
 use crate::grid::GridSpec;
+#[cfg(doc)]
+use crate::raycast::object_grid::box_may_meet_wedge;
 use crate::raycast::object_grid::{Candidate, CandidateRay, ColumnScratch, PrimitiveGrid};
 use crate::raycast::primitive::Primitive;
 use crate::raycast::terrain::TerrainRaycaster;
@@ -384,6 +386,8 @@ impl World {
     /// must come from [`World::gather_column`] for this ray's column), for a ray known not to
     /// meet the terrain before `terrain_from_m` (0 when nothing is known). Same hits, fewer
     /// tests. Also returns how far along the ray it is now known to stay above the terrain.
+    /// `actors` are those the column may meet (see [`box_may_meet_wedge`]), each with its
+    /// index in [`World::actors`] and its pose at the column's time.
     ///
     /// The candidates that start before `terrain_from_m` are tested first: when one of them is
     /// hit there, the terrain cannot be nearer and is not walked at all; otherwise the terrain
@@ -394,7 +398,7 @@ impl World {
         &self,
         ray: &Ray,
         max_distance_m: f32,
-        actors: &[ActorAt],
+        actors: &[(u32, ActorAt)],
         along: CandidateRay,
         candidates: &[Candidate],
         terrain_from_m: f32,
@@ -405,7 +409,10 @@ impl World {
             next: 0,
         };
         let terrain_from_m = terrain_from_m.min(max_distance_m);
-        self.test_candidates(ray, along, candidates, terrain_from_m, &mut objects);
+        // A large finite inverse for a zero component: an origin in the slab's plane then
+        // counts as inside it (never a lost hit), one outside as outside.
+        let inv = ray.dir.map(|d| if d == 0.0 { 1e30 } else { 1.0 / d });
+        self.test_candidates(ray, inv, along, candidates, terrain_from_m, &mut objects);
         let (terrain, reach) = if objects.best.is_some() && objects.best_t <= terrain_from_m {
             (None, terrain_from_m)
         } else {
@@ -414,10 +421,11 @@ impl World {
             let mut walked = caster.cast_from(ray, terrain_from_m, limit);
             // A chained start that came out implausible (the ring below slipped through the
             // ground) is walked again from the origin: the per-ray answer.
-            if terrain_from_m > 0.0 && caster.implausible(ray, walked, limit) {
+            let above = along.origin_above_terrain;
+            if terrain_from_m > 0.0 && caster.implausible_from(above, ray, walked, limit) {
                 walked = caster.cast_from(ray, 0.0, limit);
             }
-            if caster.implausible(ray, walked, limit) {
+            if caster.implausible_from(above, ray, walked, limit) {
                 // Nothing is known to bound the ring above.
                 (walked.filter(|h| h.0 < limit || objects.best.is_none()), 0.0)
             } else {
@@ -435,7 +443,7 @@ impl World {
             objects.best_t = t;
             objects.best = None;
         }
-        self.test_candidates(ray, along, candidates, f32::INFINITY, &mut objects);
+        self.test_candidates(ray, inv, along, candidates, f32::INFINITY, &mut objects);
         let best = match (objects.best, terrain) {
             (Some((leaf, normal)), _) => {
                 let o = &self.objects[self.primitives[leaf as usize].2 as usize];
@@ -459,16 +467,19 @@ impl World {
             }
             (None, None) => None,
         };
-        (self.cast_actors(ray, max_distance_m, actors, best), reach)
+        let actors = actors.iter().map(|(k, at)| (&self.actors[*k as usize], at));
+        (self.cast_actors_of(ray, max_distance_m, actors, best), reach)
     }
 
     /// Tests candidates in order from `walk.next` while they may be hit before `walk.best_t`
     /// and start (along `u`) before the ray has gone `before_t`; keeps the nearest hit in
     /// `walk`. An object exactly at `best_t` wins when nothing else has (the terrain's tie
     /// rule). At distance t the ray is `s_offset_m + h t` along `u` from the candidates' origin.
+    /// `inv`: the ray's inverse direction per axis, for the slab tests.
     fn test_candidates(
         &self,
         ray: &Ray,
+        inv: Vector,
         along: CandidateRay,
         candidates: &[Candidate],
         before_t: f32,
@@ -476,9 +487,6 @@ impl World {
     ) {
         let (h, s_off) = (along.h, along.s_offset_m);
         let inv_h = 1.0 / h;
-        // A large finite inverse for a zero component: an origin in the slab's plane then
-        // counts as inside it (never a lost hit), one outside as outside.
-        let inv = ray.dir.map(|d| if d == 0.0 { 1e30 } else { 1.0 / d });
         while let Some(c) = candidates.get(walk.next) {
             // Along u the ray has gone h * t: nothing starting farther can be hit before best_t.
             if c.s0 > s_off + h * walk.best_t + 1e-3 {
@@ -513,9 +521,20 @@ impl World {
         ray: &Ray,
         max_distance_m: f32,
         actors: &[ActorAt],
+        best: Option<WorldHit>,
+    ) -> Option<WorldHit> {
+        self.cast_actors_of(ray, max_distance_m, self.actors.iter().zip(actors), best)
+    }
+
+    /// As [`World::cast_actors`], over the given actors only.
+    fn cast_actors_of<'a>(
+        &self,
+        ray: &Ray,
+        max_distance_m: f32,
+        actors: impl Iterator<Item = (&'a Actor, &'a ActorAt)>,
         mut best: Option<WorldHit>,
     ) -> Option<WorldHit> {
-        for (a, at) in self.actors.iter().zip(actors) {
+        for (a, at) in actors {
             let limit = best.map_or(max_distance_m, |b| b.distance_m);
             if at.aabb.cast_local_ray(ray, limit, true).is_none() {
                 continue;

@@ -101,6 +101,25 @@ impl LidarModel {
         Vector::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin())
     }
 
+    /// The cosine and sine of every ring's elevation, for [`LidarModel::column_dirs`].
+    pub fn elevation_cos_sin(&self) -> Vec<(f32, f32)> {
+        self.elevations_rad.iter().map(|e| (e.cos(), e.sin())).collect()
+    }
+
+    /// Appends the unit directions of every ring of `column` (LiDAR frame), ring 0 first:
+    /// [`LidarModel::ray_dir`] to the bit, with the azimuth's cosine and sine taken once per
+    /// column and the elevations' from `elevation_cos_sin` (four calls of `sin` or `cos` per
+    /// ray were about 5% of a scan's casting).
+    pub fn column_dirs(&self, column: usize, elevation_cos_sin: &[(f32, f32)], out: &mut Vec<Vector>) {
+        let az = self.azimuth_rad(column);
+        let (ca, sa) = (az.cos(), az.sin());
+        out.extend(
+            elevation_cos_sin
+                .iter()
+                .map(|&(ce, se)| Vector::new(ce * ca, ce * sa, se)),
+        );
+    }
+
     /// The same LiDAR over ground of wetness `wetness` in [0, 1].
     pub fn with_wetness(mut self, wetness: f32) -> LidarModel {
         self.wetness = wetness.clamp(0.0, 1.0);

@@ -7,7 +7,7 @@ use parry3d::query::Ray;
 use rayon::prelude::*;
 
 use crate::class::Class;
-use crate::raycast::object_grid::{CandidateRay, ColumnScratch};
+use crate::raycast::object_grid::{CandidateRay, ColumnScratch, box_may_meet_wedge};
 use crate::rng::mix;
 use crate::sensor::lidar::model::{LidarModel, LidarPoint, Scan};
 use crate::world::generate::{World, WorldHit};
@@ -83,8 +83,8 @@ fn cast_columns<T: Clone + Default + Send>(
     let beams = model.beams;
     let mut out = vec![T::default(); model.rays()];
     out.par_chunks_mut(beams * CHUNK_COLUMNS).enumerate().for_each_init(
-        || (ColumnScratch::default(), ChunkRays::default()),
-        |(scratch, rays), (chunk, out)| {
+        || (ColumnScratch::default(), ChunkRays::default(), Vec::new()),
+        |(scratch, rays, column_actors), (chunk, out)| {
             let first = chunk * CHUNK_COLUMNS;
             let columns = out.len() / beams;
             rays.prepare(world, model, first, columns, world_from_lidar_at, time_of, scratch);
@@ -93,6 +93,17 @@ fn cast_columns<T: Clone + Default + Send>(
                 let dt = model.column_time_s(column);
                 let actors = world.actors_at(rays.times[c]);
                 let origin = rays.poses[c].translation;
+                // The actors this column's rays may meet.
+                if let Some(u) = rays.u {
+                    column_actors.clear();
+                    column_actors.extend(
+                        actors
+                            .iter()
+                            .enumerate()
+                            .filter(|(_, at)| box_may_meet_wedge(&at.aabb, origin, u, rays.lateral))
+                            .map(|(k, at)| (k as u32, *at)),
+                    );
+                }
                 // Lowest ring first: each ray's terrain walk may start where the ring below it
                 // met the terrain (see `ChunkRays::terrain_start`).
                 let mut below: Option<f32> = None;
@@ -106,11 +117,12 @@ fn cast_columns<T: Clone + Default + Send>(
                                 u,
                                 h: rays.h[k],
                                 s_offset_m: rays.s_offset[c],
+                                origin_above_terrain: rays.above[c],
                             };
                             let (hit, clear_m) = world.cast_ray_candidates(
                                 &ray,
                                 model.max_range_m,
-                                &actors,
+                                column_actors,
                                 along,
                                 &scratch.candidates,
                                 t_min,
@@ -150,6 +162,10 @@ struct ChunkRays {
     w: Vec<f32>,
     /// The terrain's steepest gradient.
     slope: f32,
+    /// The largest `w` of the chunk's rays (their sideways spread per metre along `u`).
+    lateral: f32,
+    /// Cosine and sine of each ring's elevation (the same for every chunk).
+    elevation_cos_sin: Vec<(f32, f32)>,
 }
 
 impl ChunkRays {
@@ -169,14 +185,15 @@ impl ChunkRays {
         self.times.extend((first..first + columns).map(time_of));
         self.poses.clear();
         self.poses.extend(self.times.iter().map(|&t| world_from_lidar_at(t)));
+        if self.elevation_cos_sin.len() != beams {
+            self.elevation_cos_sin = model.elevation_cos_sin();
+        }
         self.local.clear();
         self.world.clear();
         for (c, pose) in self.poses.iter().enumerate() {
-            for r in 0..beams {
-                let d = model.ray_dir(r, first + c);
-                self.local.push(d);
-                self.world.push(pose.rotation * d);
-            }
+            model.column_dirs(first + c, &self.elevation_cos_sin, &mut self.local);
+            self.world
+                .extend(self.local[c * beams..].iter().map(|&d| pose.rotation * d));
         }
         self.u = None;
         let (sx, sy) = self.world.iter().fold((0.0f32, 0.0f32), |(a, b), d| (a + d.x, b + d.y));
@@ -218,6 +235,7 @@ impl ChunkRays {
             scratch,
         );
         self.u = Some(u);
+        self.lateral = lateral;
         self.slope = world.terrain_caster.max_slope();
         self.s_offset.clear();
         self.s_offset.extend(
