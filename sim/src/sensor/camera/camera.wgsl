@@ -304,20 +304,28 @@ fn vs_screen(@builtin(vertex_index) i: u32) -> @builtin(position) vec4<f32> {
     return vec4<f32>(xy, 1.0, 1.0);
 }
 
+// The optical ray through pixel centre `px`, in the world frame, with optical z 1.
+fn pixel_ray(px: vec2<f32>) -> vec3<f32> {
+    let ray_cam = vec3<f32>((px.x - frame.intrinsics.z) / frame.intrinsics.x, (px.y - frame.intrinsics.w) / frame.intrinsics.y, 1.0);
+    return (frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz;
+}
+
+// Two full-screen draws, each limited by the geometry pass's z-buffer to its own pixels: the
+// sky where nothing was drawn, the surfaces elsewhere. (One shader with a branch between the
+// two costs both on llvmpipe, which runs both sides of a branch its lanes disagree on.)
 @fragment
-fn fs_shade(@builtin(position) pixel: vec4<f32>) -> @location(0) vec4<f32> {
-    // Pixel centre -> optical ray -> world direction.
+fn fs_shade_sky(@builtin(position) pixel: vec4<f32>) -> @location(0) vec4<f32> {
+    let px = pixel.xy;
+    return vec4<f32>(camera_response(sky_color(normalize(pixel_ray(px))), px), 1.0);
+}
+
+@fragment
+fn fs_shade_surface(@builtin(position) pixel: vec4<f32>) -> @location(0) vec4<f32> {
     let px = pixel.xy;
     let at = vec2<i32>(floor(px));
-    let ray_cam = vec3<f32>((px.x - frame.intrinsics.z) / frame.intrinsics.x, (px.y - frame.intrinsics.w) / frame.intrinsics.y, 1.0);
-    let ray = (frame.world_from_camera_rot * vec4<f32>(ray_cam, 0.0)).xyz;
+    let ray = pixel_ray(px);
     let view = normalize(ray);
-    let depth_bits = textureLoad(gbuffer_depth, at, 0).r;
-    if depth_bits == 0u {
-        // Nothing drawn: the sky.
-        return vec4<f32>(camera_response(sky_color(view), px), 1.0);
-    }
-    let depth = bitcast<f32>(depth_bits);
+    let depth = bitcast<f32>(textureLoad(gbuffer_depth, at, 0).r);
     let surface = textureLoad(gbuffer_surface, at, 0).r;
     // The point on the optical ray at that depth (`ray` has optical z 1).
     let w = frame.camera_pos.xyz + ray * depth;

@@ -264,8 +264,10 @@ pub(crate) fn frame_bindings(device: &wgpu::Device, queue: &wgpu::Queue, world: 
 pub(crate) struct Pipelines {
     /// Class, depth and surface of the nearest fragment (depth test).
     pub geometry: wgpu::RenderPipeline,
-    /// RGB of every pixel from the G-buffer, the sky where nothing was drawn.
-    pub shade: wgpu::RenderPipeline,
+    /// RGB of the pixels the geometry pass drew, from the G-buffer (the z-buffer's test keeps
+    /// it to them), and of the sky where it drew nothing.
+    pub shade_surface: wgpu::RenderPipeline,
+    pub shade_sky: wgpu::RenderPipeline,
     /// Depth only, from the sun.
     pub shadow: wgpu::RenderPipeline,
     /// Group 1 of the shading pass: the depth and surface targets.
@@ -355,27 +357,39 @@ pub(crate) fn pipelines(device: &wgpu::Device, bindings: &FrameBindings) -> Pipe
         multiview_mask: None,
         cache: None,
     });
-    let shade = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-        label: Some("shade"),
-        layout: Some(&shade_layout),
-        vertex: wgpu::VertexState {
-            module: &shader,
-            entry_point: Some("vs_screen"),
-            compilation_options: Default::default(),
-            buffers: &[],
-        },
-        primitive,
-        depth_stencil: None,
-        multisample: Default::default(),
-        fragment: Some(wgpu::FragmentState {
-            module: &shader,
-            entry_point: Some("fs_shade"),
-            compilation_options: Default::default(),
-            targets: &[no_blend(wgpu::TextureFormat::Rgba8Unorm)],
-        }),
-        multiview_mask: None,
-        cache: None,
-    });
+    // The full-screen triangle lies at depth 1, the z-buffer's clear value: `Greater` passes
+    // where the geometry pass drew (nearer than 1), `LessEqual` where it did not (the sky).
+    let shade = |entry_point: &str, compare| {
+        device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+            label: Some(entry_point),
+            layout: Some(&shade_layout),
+            vertex: wgpu::VertexState {
+                module: &shader,
+                entry_point: Some("vs_screen"),
+                compilation_options: Default::default(),
+                buffers: &[],
+            },
+            primitive,
+            depth_stencil: Some(wgpu::DepthStencilState {
+                format: wgpu::TextureFormat::Depth32Float,
+                depth_write_enabled: Some(false),
+                depth_compare: Some(compare),
+                stencil: Default::default(),
+                bias: Default::default(),
+            }),
+            multisample: Default::default(),
+            fragment: Some(wgpu::FragmentState {
+                module: &shader,
+                entry_point: Some(entry_point),
+                compilation_options: Default::default(),
+                targets: &[no_blend(wgpu::TextureFormat::Rgba8Unorm)],
+            }),
+            multiview_mask: None,
+            cache: None,
+        })
+    };
+    let shade_surface = shade("fs_shade_surface", wgpu::CompareFunction::Greater);
+    let shade_sky = shade("fs_shade_sky", wgpu::CompareFunction::LessEqual);
     let shadow_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
         label: Some("shadow"),
         bind_group_layouts: &[Some(&bindings.shadow_layout)],
@@ -404,7 +418,8 @@ pub(crate) fn pipelines(device: &wgpu::Device, bindings: &FrameBindings) -> Pipe
     });
     Pipelines {
         geometry,
-        shade,
+        shade_surface,
+        shade_sky,
         shadow,
         gbuffer_layout,
     }

@@ -1,7 +1,7 @@
 //! The camera renderer: wgpu, offscreen, no window. A depth-only pass from the sun fills the
 //! shadow map; the geometry pass writes the exact label image, metric depth and each pixel's
 //! surface (normal, material); a full-screen pass shades every pixel once from those (deferred
-//! shading); the sensor's blur and noise are applied to the RGB on the CPU (`light::develop`). On a machine without a GPU it runs on Mesa's software drivers (Vulkan
+//! shading: two draws, the surfaces and the sky, each kept to its pixels by the z-buffer); the sensor's blur and noise are applied to the RGB on the CPU (`light::develop`). On a machine without a GPU it runs on Mesa's software drivers (Vulkan
 //! llvmpipe from Debian's `mesa-vulkan-drivers`, or GL through EGL).
 
 use parry3d::math::{Pose, Vector};
@@ -69,7 +69,8 @@ pub struct CameraRenderer {
     look: Look,
     sky: SkyLight,
     geometry_pipeline: wgpu::RenderPipeline,
-    shade_pipeline: wgpu::RenderPipeline,
+    shade_surface_pipeline: wgpu::RenderPipeline,
+    shade_sky_pipeline: wgpu::RenderPipeline,
     shadow_pipeline: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
     gbuffer: wgpu::BindGroup,
@@ -163,7 +164,8 @@ impl CameraRenderer {
             look: look.clone(),
             sky: look.sky_light(),
             geometry_pipeline: pipelines.geometry,
-            shade_pipeline: pipelines.shade,
+            shade_surface_pipeline: pipelines.shade_surface,
+            shade_sky_pipeline: pipelines.shade_sky,
             shadow_pipeline: pipelines.shadow,
             bind_group: bindings.scene,
             gbuffer,
@@ -506,7 +508,8 @@ impl CameraRenderer {
                 view: &self.depth,
                 depth_ops: Some(wgpu::Operations {
                     load: wgpu::LoadOp::Clear(1.0),
-                    store: wgpu::StoreOp::Discard,
+                    // Kept for the shading pass's test (sky or surface).
+                    store: wgpu::StoreOp::Store,
                 }),
                 stencil_ops: None,
             }),
@@ -542,7 +545,9 @@ impl CameraRenderer {
         }
     }
 
-    /// The shading pass: one full-screen triangle, every pixel shaded once from the G-buffer.
+    /// The shading pass: every pixel shaded once, from the G-buffer where the geometry pass
+    /// drew and as the sky where it did not: two full-screen triangles, each kept to its
+    /// pixels by the geometry pass's z-buffer (read only).
     fn shade(&self, encoder: &mut wgpu::CommandEncoder) {
         let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
             label: Some("shade"),
@@ -555,14 +560,20 @@ impl CameraRenderer {
                     store: wgpu::StoreOp::Store,
                 },
             })],
-            depth_stencil_attachment: None,
+            depth_stencil_attachment: Some(wgpu::RenderPassDepthStencilAttachment {
+                view: &self.depth,
+                depth_ops: None,
+                stencil_ops: None,
+            }),
             timestamp_writes: None,
             occlusion_query_set: None,
             multiview_mask: None,
         });
         pass.set_bind_group(0, &self.bind_group, &[]);
         pass.set_bind_group(1, &self.gbuffer, &[]);
-        pass.set_pipeline(&self.shade_pipeline);
+        pass.set_pipeline(&self.shade_surface_pipeline);
+        pass.draw(0..3, 0..1);
+        pass.set_pipeline(&self.shade_sky_pipeline);
         pass.draw(0..3, 0..1);
     }
 
