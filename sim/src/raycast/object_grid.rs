@@ -39,7 +39,8 @@ pub struct CandidateRay {
     pub u: [f32; 2],
     pub h: f32,
     pub s_offset_m: f32,
-    /// Whether the ray's origin lies inside the terrain's grid above its surface.
+    /// Whether the ray's origin lies inside the terrain's grid above its surface
+    /// (`TerrainRaycaster::above_surface`).
     pub origin_above_terrain: bool,
 }
 

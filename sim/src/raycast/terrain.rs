@@ -198,13 +198,16 @@ impl TerrainRaycaster {
     /// about 1e-4 cells of a grid vertex can slip through the walk (its edge parameters are
     /// single precision); such an answer must not bound the ring above it.
     pub fn implausible(&self, ray: &Ray, hit: Option<(f32, Vector, u32)>, limit: f32) -> bool {
-        let o = ray.origin;
-        let above = self.height_at(o.x, o.y).is_some_and(|z| o.z > z);
-        self.implausible_from(above, ray, hit, limit)
+        self.implausible_from(self.above_surface(ray.origin), ray, hit, limit)
     }
 
-    /// As [`TerrainRaycaster::implausible`], told whether the ray's origin lies inside the grid
-    /// above the surface (the rays of a LiDAR column share it: one lookup a column).
+    /// Whether `p` lies inside the grid's rectangle and above the surface.
+    pub fn above_surface(&self, p: Vector) -> bool {
+        self.height_at(p.x, p.y).is_some_and(|z| p.z > z)
+    }
+
+    /// As [`TerrainRaycaster::implausible`], told [`TerrainRaycaster::above_surface`] of the
+    /// ray's origin (the rays of a LiDAR column share it: one lookup a column).
     pub fn implausible_from(&self, origin_above: bool, ray: &Ray, hit: Option<(f32, Vector, u32)>, limit: f32) -> bool {
         if !origin_above {
             return false;

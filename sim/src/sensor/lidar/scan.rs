@@ -244,10 +244,11 @@ impl ChunkRays {
                 .map(|p| (p.translation.x - o0.x) * u[0] + (p.translation.y - o0.y) * u[1]),
         );
         self.above.clear();
-        self.above.extend(self.poses.iter().map(|p| {
-            let o = p.translation;
-            world.terrain_caster.height_at(o.x, o.y).is_some_and(|z| o.z > z)
-        }));
+        self.above.extend(
+            self.poses
+                .iter()
+                .map(|p| world.terrain_caster.above_surface(p.translation)),
+        );
     }
 
     /// Where ray `k` (of column `c` in the chunk) may start its terrain walk, given how far
