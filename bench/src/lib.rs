@@ -10,6 +10,7 @@
 //! - [`options`]: the run options and their defaults, shared by the CLI and sweep files.
 
 pub mod allocator;
+pub mod headless;
 pub mod inspect;
 pub mod options;
 pub mod pipeline;

@@ -478,6 +478,7 @@ static ALLOCATOR: bench::allocator::MiMalloc = bench::allocator::MiMalloc;
 
 fn main() -> ExitCode {
     bench::allocator::tune();
+    bench::headless::quiet_vulkan_device_select();
     let cli = Cli::parse();
     // No subcommand: the whole job on the embedded default scenario.
     let command = cli.command.unwrap_or(Command::Run {

@@ -39,12 +39,12 @@ pub fn print_simulate(s: &SimulateSummary, out: &Path) {
         s.scenario, s.frames, s.sensing_s, s.frames_per_s, s.world_s, s.adapter
     );
     println!(
-        "{:<10} {:<6} {:>7} {:>9} {:>13} {:>7}",
+        "{:<10} {:<10} {:>7} {:>9} {:>13} {:>7}",
         "sequence", "role", "frames", "path m", "max error m", "wheels"
     );
     for q in &s.sequences {
         println!(
-            "{:<10} {:<6} {:>7} {:>9.1} {:>13.2} {:>7}",
+            "{:<10} {:<10} {:>7} {:>9.1} {:>13.2} {:>7}",
             q.name, q.role, q.frames, q.path_length_m, q.max_path_error_m, q.min_wheels_in_contact
         );
     }

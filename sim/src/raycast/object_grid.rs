@@ -2,6 +2,12 @@
 //! the rays of one column share an origin and (nearly) one azimuth, so the primitives they can
 //! hit are gathered once per column along that line, sorted by distance, and each ray then
 //! tests them in order until the nearest hit so far is closer than the next candidate.
+//!
+//! Tried and not kept (2026-12-23, forest bench, Zen 3): testing a ray's candidates eight at
+//! a time, their boxes laid out one array per field so that the slab tests and the stopping
+//! rules vectorise (only the flagged ones then taking the step one by one; the same hits):
+//! 27.1-31.6 ms against 26.6-36.1 ms for the step-by-step walk, alternated; the per-ray lists
+//! are short (about 9 slab tests a ray) and the batches did not pay for themselves.
 
 use parry3d::bounding_volume::Aabb;
 use parry3d::math::Vector;
