@@ -4,9 +4,11 @@
 //! every Vulkan instance with the Wayland surface extension enabled (wgpu enables every surface
 //! extension the loader offers) connects to the Wayland compositor to find the display's GPU.
 //! Without a session, libwayland then prints "error: XDG_RUNTIME_DIR is invalid or not set in
-//! the environment." for every camera the harness opens (four lines in a default run), though
-//! nothing is wrong: the camera renders off-screen and needs no display. The layer's own switch,
-//! `NODEVICE_SELECT=1`, turns it off; wgpu still picks the adapter by its power preference.
+//! the environment." twice for every camera the harness opens (six lines in a default run, one
+//! camera per world), though nothing is wrong: the camera renders off-screen and needs no
+//! display. The layer's own switch, `NODEVICE_SELECT=1`, turns it off; wgpu still picks the
+//! adapter by its power preference. Set here, in the binary, rather than where `sim` opens the
+//! device: by then other threads exist, and the environment can only be written soundly before.
 
 use std::path::Path;
 
