@@ -1,12 +1,14 @@
 //! `sim/lidar/*`: one OS1-64 scan (131,072 rays) in the forest scenario, from a pose on the
-//! trail, beside parry's own heightfield cast on the same rays. The pool is pinned to 2
-//! threads so figures mean "2 cores".
+//! trail (`os1_64`: the sensor model's returns, with intensity, dropout and range noise;
+//! `os1_64_hits`: the geometric hits alone, the work `bench/peers/lidar_embree.py` times Embree
+//! on), beside parry's own heightfield cast on the same rays. The pool is pinned to 2 threads
+//! so figures mean "2 cores".
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use parry3d::math::Pose;
 use parry3d::query::Ray;
 use rayon::prelude::*;
-use sim::sensor::lidar::scan::cast_scan;
+use sim::sensor::lidar::scan::{cast_hits, cast_scan};
 use sim::{LidarModel, Scenario, World};
 
 fn forest() -> (World, LidarModel, Pose) {
@@ -39,6 +41,17 @@ fn lidar(c: &mut Criterion) {
             let returns = scan.returns().count();
             assert!(returns > rays.len() / 3, "a real scan returns: {returns}");
             scan
+        })
+    });
+    // The geometry alone, as `ufo-bench scan --hits` writes it and as Embree casts it in
+    // `bench/peers/lidar_embree.py`: the same work as the peer's (no intensity, dropout or range
+    // noise), so the like-for-like figure beside it.
+    group.bench_function("os1_64_hits", |b| {
+        b.iter(|| {
+            let hits = cast_hits(&world, &model, &pose, 0.0);
+            let n = hits.iter().filter(|h| h.is_some()).count();
+            assert!(n > rays.len() / 3, "a real scan hits: {n}");
+            hits
         })
     });
     let terrain_hits = |f: &(dyn Fn(&Ray) -> Option<f32> + Sync)| rays.par_iter().filter(|r| f(r).is_some()).count();

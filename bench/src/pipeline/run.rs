@@ -204,12 +204,23 @@ pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
                 .map(move |s| format!("{} seed {}", m.method, s.seed))
         })
         .collect();
+    let budget = methods
+        .iter()
+        .flat_map(|m| &m.seeds)
+        .map(|s| s.train.train.steps)
+        .max()
+        .unwrap_or(0);
     (!open.is_empty()).then(|| {
         format!(
             "**Not a measurement**: the validation loss or mIoU of {} was still improving when training ended \
-             (see the loss curves); give the networks more steps (`--steps`) or frames. The scores below \
+             after a budget of {budget} steps (see the loss curves); give the networks more steps or frames: \
+             `--steps {}` is three times the budget, in about three times the training time (`ufo-bench run \
+             --recordings THIS_RUN --steps {} --out NEW_RUN` trains again on these recordings; on the default \
+             scenario UFO seed 7 flattened with three times its budget: README, \"Results\"). The scores below \
              say what this budget gives, not what the method reaches.",
-            open.join(", ")
+            open.join(", "),
+            3 * budget,
+            3 * budget
         )
     })
 }
