@@ -1,7 +1,9 @@
-//! `ufo/voxelise/*`, `ufo/sparse_conv/*`, `ufo/unet2d/*`, `ufo/forward/*` and `ufo/train_step/*`:
-//! the sparse engine, the dense 2D U-Net alone, the fusion network's forward pass and one Adam
-//! step of batch 8, on real OS1-64 scans of the default world (voxelised at each preset),
-//! inputs from a fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
+//! `ufo/voxelise/*`, `ufo/sparse_conv/*`, `ufo/unet2d/*`, `ufo/forward/*`, `ufo/train_step/*`
+//! and `ufo/seg2d/*`: the sparse engine, the dense 2D U-Net alone, the fusion network's forward
+//! pass and one Adam step of batch 8, on real OS1-64 scans of the default world (voxelised at
+//! each preset); the image segmentation network's forward and backward of a training batch and
+//! its forward of one image, on the engine and on burn's own ops (its reference); inputs from
+//! a fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
 //!
 //! `ufo/unet2d/*` report elements = FLOPs (read "Gelem/s" as GFLOP/s).
 //!
@@ -260,5 +262,51 @@ fn network(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, network);
+/// The segmentation network's logits, on burn's own ops with `reference`, else on the engine.
+fn seg_logits(model: &ufo::nn::seg2d::SegNet, x: Tensor<4>, reference: bool) -> Tensor<4> {
+    if reference {
+        model.forward_reference(x).0
+    } else {
+        model.forward(x).0
+    }
+}
+
+/// `ufo/seg2d/*`: the segmentation network at the lean input (320 x 200), on the engine and on
+/// burn's own ops: the forward and backward of a training batch of 4 (batch statistics, a loss
+/// on the logits and the features) and the forward of one image at inference.
+fn segmentation(c: &mut Criterion) {
+    use ufo::nn::seg2d::{SegNet, SegTrainConfig};
+    bench::allocator::tune();
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(2).build_global();
+    let cfg = SegTrainConfig::lean();
+    let (w, h) = (cfg.width, cfg.height);
+    let mut group = c.benchmark_group("ufo/seg2d");
+    group.sample_size(10);
+    let device = Device::flex().autodiff();
+    let model = ufo::nn::seeded(&device, 1, || SegNet::new(&device));
+    let (x, r) = ufo::nn::with_seeded_rng(&device, 2, || {
+        (
+            Tensor::<4>::random([cfg.batch, 3, h, w], Distribution::Uniform(0.0, 1.0), &device),
+            Tensor::<4>::random([cfg.batch, 10, h / 4, w / 4], Distribution::Normal(0.0, 1.0), &device),
+        )
+    });
+    for (name, reference) in [("train_b4", false), ("train_b4_burn", true)] {
+        group.bench_function(name, |b| {
+            b.iter(|| (seg_logits(&model, x.clone(), reference) * r.clone()).sum().backward())
+        });
+    }
+    let flex = Device::flex();
+    let model = model.valid();
+    let x = ufo::nn::with_seeded_rng(&flex, 3, || {
+        Tensor::<4>::random([1, 3, h, w], Distribution::Uniform(0.0, 1.0), &flex)
+    });
+    for (name, reference) in [("infer", false), ("infer_burn", true)] {
+        group.bench_function(name, |b| {
+            b.iter(|| seg_logits(&model, x.clone(), reference).into_data())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, network, segmentation);
 criterion_main!(benches);

@@ -8,8 +8,13 @@
 //! classes count more, [`class_weights`]), takes the loss at half the input resolution and
 //! follows a warm-up and cosine learning-rate schedule; logits are upsampled bilinearly to the
 //! image before the argmax. Measured on the default scenario (400 training images of 320 x 200,
-//! 600 steps, about 140 s on 2 cores; images with sun shadows, per-sequence exposure, sensor
-//! noise and materials whose colours overlap): see `SegTrainConfig::lean` and the README.
+//! 600 steps; images with sun shadows, per-sequence exposure, sensor noise and materials whose
+//! colours overlap): see `SegTrainConfig::lean` and the README.
+//!
+//! It runs on the training engine's ops ([`SegNet::forward`]: padded planes, the fused
+//! convolution, BatchNorm and ReLU, their own backward), 3.2-3.6x faster to train than on burn's
+//! own ops ([`SegNet::forward_reference`], the reference it is tested against): its 600 steps
+//! took 72 s on 2 cores against 240 s in one sitting of 2026-12-23 (`ufo/seg2d/*` benches).
 //!
 //! # Shapes
 //! input `[B, 3, H, W]` (RGB in [0, 1]) -> logits and features `[B, K | 32, H/4, W/4]`.
@@ -24,6 +29,7 @@ use sim::{Class, UNKNOWN_LABEL};
 use crate::train::{Schedule, inverse_frequency_weights, label_counts};
 
 pub use crate::nn::engine::layers::ConvBnRelu;
+use crate::nn::engine::layers::{conv_head, pad_tensor, resize_padded, unpad_tensor};
 
 /// The segmentation network.
 #[derive(Module, Debug)]
@@ -68,8 +74,27 @@ impl SegNet {
         }
     }
 
-    /// Logits and the penultimate features, both at a quarter of the input resolution.
+    /// Logits and the penultimate features, both at a quarter of the input resolution, on the
+    /// engine's ops (padded planes inside; unpadded NCHW in and out).
     pub fn forward(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
+        let s1 = self.down.forward_padded(self.stem.forward_padded(pad_tensor(x))); // [B, 16, H/4 + 2, W/4 + 2]
+        let s2 = self.enc1.forward_padded(s1.clone()); // [B, 32, H/8 + 2, ..]
+        let s3 = self.enc2.forward_padded(s2.clone()); // [B, 64, H/16 + 2, ..]
+        let pyramid: Vec<Tensor<4>> = self.aspp.iter().map(|a| a.forward_padded(s3.clone())).collect();
+        let y = self.fuse.forward_padded(Tensor::cat(pyramid, 1)); // [B, 64, H/16 + 2, ..]
+        let [_, _, h2, w2] = s2.dims();
+        let y = self
+            .dec1
+            .forward_padded(Tensor::cat(vec![resize_padded(y, [h2 - 2, w2 - 2]), s2], 1));
+        let [_, _, h1, w1] = s1.dims();
+        let features = self
+            .dec2
+            .forward_padded(Tensor::cat(vec![resize_padded(y, [h1 - 2, w1 - 2]), s1], 1));
+        (conv_head(&self.head, features.clone()), unpad_tensor(features))
+    }
+
+    /// [`SegNet::forward`] on burn's own ops: the reference the engine is tested against.
+    pub fn forward_reference(&self, x: Tensor<4>) -> (Tensor<4>, Tensor<4>) {
         let s1 = self.down.forward(self.stem.forward(x)); // [B, 16, H/4, W/4]
         let s2 = self.enc1.forward(s1.clone()); // [B, 32, H/8, W/8]
         let s3 = self.enc2.forward(s2.clone()); // [B, 64, H/16, W/16]
