@@ -273,7 +273,7 @@ fn seg_logits(model: &ufo::nn::seg2d::SegNet, x: Tensor<4>, reference: bool) -> 
 
 /// `ufo/seg2d/*`: the segmentation network at the lean input (320 x 200), on the engine and on
 /// burn's own ops: the forward and backward of a training batch of 4 (batch statistics, a loss
-/// on the logits and the features) and the forward of one image at inference.
+/// on the logits) and the forward of one image at inference.
 fn segmentation(c: &mut Criterion) {
     use ufo::nn::seg2d::{SegNet, SegTrainConfig};
     bench::allocator::tune();
