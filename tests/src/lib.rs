@@ -1,5 +1,6 @@
 //! Helpers shared by the end-to-end tests.
 
+use burn::prelude::Tensor;
 use sim::{Scenario, ScenarioSpec};
 
 /// A scenario from TOML text, panicking with the error (tests only).
@@ -21,4 +22,18 @@ pub fn flat_empty_spec(size_m: f32, cell_m: f32) -> ScenarioSpec {
          [world.actors]\npeople = 0\nvehicles = 0\n"
     );
     toml::from_str(&text).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// A tensor's values as f32.
+pub fn vec_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
+}
+
+/// Asserts the largest absolute difference within `tol` of the largest magnitude of `b` (at
+/// least 1).
+pub fn assert_close(what: &str, a: Vec<f32>, b: Vec<f32>, tol: f32) {
+    assert_eq!(a.len(), b.len(), "{what}: sizes");
+    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= tol * scale, "{what}: max difference {worst} (scale {scale})");
 }

@@ -13,22 +13,11 @@ use burn::tensor::Distribution;
 use burn::tensor::IndexingUpdateOp;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use tests::{assert_close, vec_of};
 use ufo::nn::engine::layers::{
     ConvBnRelu, bn_relu_padded, bn_relu_rows, conv_head, pad_tensor, resize_padded, scatter_rows, unpad_tensor,
     with_momentum_at_least,
 };
-
-fn vec_of<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 data")
-}
-
-/// Largest absolute difference, relative to the largest magnitude (at least 1).
-fn assert_close(what: &str, a: Vec<f32>, b: Vec<f32>, tol: f32) {
-    assert_eq!(a.len(), b.len(), "{what}: sizes");
-    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
-    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-    assert!(worst <= tol * scale, "{what}: max difference {worst} (scale {scale})");
-}
 
 /// Two identical layers with non-trivial gamma, beta and bias.
 fn layers(c_in: usize, c_out: usize, k: usize, s: usize, d: usize, device: &Device) -> (ConvBnRelu, ConvBnRelu) {
@@ -247,68 +236,4 @@ fn a_raised_momentum_moves_the_running_statistics_by_hand_computed_amounts() {
     let bn: BatchNorm = BatchNormConfig::new(2).init(&device);
     with_momentum_at_least(0.01, || drop(bn_relu_rows(&bn, rows())));
     assert_close("mean at a floor of 0.01", stats(&bn).0, vec![0.2, 2.0], 1e-5);
-}
-
-/// The segmentation network on the engine gives the logits and features of burn's own ops, and
-/// the same input gradients (through every layer's backward), at an input whose strided stages
-/// have odd sizes (80 x 52: 40 x 26, 20 x 13, 10 x 7, 5 x 4) and whose pyramid dilates past the
-/// plane: in training (batch statistics) and, after SGD steps on both paths alike, at
-/// inference (running statistics folded into the convolutions). (At 40 x 26 the last stages'
-/// BatchNorm saw 12 values a channel: on some draws a channel's variance was so small that
-/// rounding, divided by its deviation, passed the tolerance.)
-#[test]
-fn the_segmentation_network_equals_its_reference() {
-    use burn::optim::{GradientsParams, SgdConfig};
-    use ufo::nn::seg2d::SegNet;
-    let device = Device::flex().autodiff();
-    let mut reference = ufo::nn::seeded(&device, 3, || SegNet::new(&device));
-    // A copy through its record: a clone would share the running statistics. (Two builds from
-    // one seed need not agree here: the other tests of this binary seed the device unlocked.)
-    let mut engine = SegNet::new(&device).load_record(reference.clone().into_record());
-    // Plain SGD: Adam's normalised steps would turn rounding-level gradient differences of
-    // near-zero components into differences of the step size.
-    let (mut opt_r, mut opt_e) = (SgdConfig::new().init(), SgdConfig::new().init());
-    for step in 0..3u64 {
-        let (x, r, q) = ufo::nn::with_seeded_rng(&device, 11 + step, || {
-            (
-                Tensor::<4>::random([2, 3, 52, 80], Distribution::Uniform(0.0, 1.0), &device),
-                Tensor::<4>::random([2, 10, 13, 20], Distribution::Normal(0.0, 1.0), &device),
-                Tensor::<4>::random([2, 32, 13, 20], Distribution::Normal(0.0, 1.0), &device),
-            )
-        });
-        let (xa, xb) = (x.clone().require_grad(), x.require_grad());
-        let (la, fa) = reference.forward_reference(xa.clone());
-        let (lb, fb) = engine.forward(xb.clone());
-        let what = format!("training step {step}");
-        assert_close(&format!("{what}: logits"), vec_of(lb.clone()), vec_of(la.clone()), 1e-4);
-        assert_close(
-            &format!("{what}: features"),
-            vec_of(fb.clone()),
-            vec_of(fa.clone()),
-            1e-4,
-        );
-        let ga = ((la * r.clone()).sum() + (fa * q.clone()).sum()).backward();
-        let gb = ((lb * r).sum() + (fb * q).sum()).backward();
-        assert_close(
-            &format!("{what}: d input"),
-            vec_of(xb.grad(&gb).expect("engine gradient")),
-            vec_of(xa.grad(&ga).expect("reference gradient")),
-            1e-4,
-        );
-        let (pa, pb) = (
-            GradientsParams::from_grads(ga, &reference),
-            GradientsParams::from_grads(gb, &engine),
-        );
-        reference = opt_r.step(1e-4, reference, pa);
-        engine = opt_e.step(1e-4, engine, pb);
-    }
-    let (reference, engine) = (reference.valid(), engine.valid());
-    let flex = Device::flex();
-    let x = ufo::nn::with_seeded_rng(&flex, 99, || {
-        Tensor::<4>::random([1, 3, 52, 80], Distribution::Uniform(0.0, 1.0), &flex)
-    });
-    let (la, fa) = reference.forward_reference(x.clone());
-    let (lb, fb) = engine.forward(x);
-    assert_close("inference: logits", vec_of(lb), vec_of(la), 1e-4);
-    assert_close("inference: features", vec_of(fb), vec_of(fa), 1e-4);
 }
