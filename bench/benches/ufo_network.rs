@@ -5,6 +5,9 @@
 //! its forward of one image, on the engine and on burn's own ops (its reference); inputs from
 //! a fixed seed, the pool pinned to 2 threads so figures mean "2 cores".
 //!
+//! `ufo/conv3x3/*`: one 3x3 convolution of the U-Net on the direct kernel and as Winograd's
+//! F(2x2, 3x3), elements = the direct FLOPs.
+//!
 //! `ufo/unet2d/*` report elements = FLOPs (read "Gelem/s" as GFLOP/s).
 //!
 //! `ufo/sparse_conv/*` report elements = FLOPs (read "Gelem/s" as GFLOP/s): the custom
@@ -308,5 +311,67 @@ fn segmentation(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, network, segmentation);
+/// `ufo/conv3x3/*`: one 3x3 stride-1 convolution of the fusion network's 2D U-Net (ci preset,
+/// a training batch of 2), its forward (with the output's moments, as in training) and its
+/// weight gradient, on the engine's direct kernels (the CPU's fastest: AVX-512 or AVX2) and,
+/// where the CPU has AVX2, as Winograd's F(2x2, 3x3); elements = the direct FLOPs, so
+/// "Gelem/s" reads as GFLOP/s of the convolution whatever the algorithm.
+fn conv3x3(c: &mut Criterion) {
+    use ufo::nn::engine::conv::{Epilogue, Isa, Packed, Pass, isa, taps_stride1};
+    use ufo::nn::engine::plane::Plane;
+    use ufo::nn::engine::winograd;
+    bench::allocator::tune();
+    let _ = rayon::ThreadPoolBuilder::new().num_threads(2).build_global();
+    let mut group = c.benchmark_group("ufo/conv3x3");
+    group.sample_size(20);
+    let value = |i: usize| ((i * 7919) % 2001) as f32 / 1000.0 - 1.0;
+    for (c_in, c_out, side) in [(16, 16, 128), (40, 16, 128), (24, 24, 64), (32, 32, 32)] {
+        let sg = Plane::new(2, c_in, side, side, 1);
+        let og = Plane::new(2, c_out, side, side, 1);
+        let x: Vec<f32> = (0..sg.len()).map(value).collect();
+        let w: Vec<f32> = (0..c_out * c_in * 9).map(|i| value(i + 13) * 0.1).collect();
+        let (taps, order) = taps_stride1(3, 1, 1);
+        let packed = Packed::forward(&w, c_out, c_in, [3, 3], &order);
+        let pass = Pass {
+            src: &x,
+            src_plane: sg,
+            row_step: 1,
+            taps: &taps,
+            weights: &packed,
+        };
+        group.throughput(Throughput::Elements(
+            (2 * 9 * c_in * c_out * og.pixels_per_channel()) as u64,
+        ));
+        let mut out = vec![0.0f32; og.len()];
+        let name = format!("{c_in}to{c_out}_{side}x{side}_b2");
+        let direct = isa();
+        group.bench_function(format!("{name}_direct"), |b| {
+            b.iter(|| {
+                pass.run_on(direct, &mut out, og, &Epilogue::default(), true)
+                    .expect("moments")
+                    .len()
+            })
+        });
+        let dout: Vec<f32> = (0..og.len()).map(|i| value(i + 7)).collect();
+        group.bench_function(format!("{name}_weight_grad_direct"), |b| {
+            b.iter(|| pass.weight_grad_on(direct, &dout, og).len())
+        });
+        if Isa::supported().contains(&Isa::Avx2) {
+            let origin = winograd::origin(&pass).expect("a 3x3 stride-1 pass");
+            group.bench_function(format!("{name}_winograd"), |b| {
+                b.iter(|| {
+                    winograd::run(&pass, origin, &mut out, og, &Epilogue::default(), true)
+                        .expect("moments")
+                        .len()
+                })
+            });
+            group.bench_function(format!("{name}_weight_grad_winograd"), |b| {
+                b.iter(|| winograd::weight_grad(&pass, origin, &dout, og).len())
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, network, segmentation, conv3x3);
 criterion_main!(benches);

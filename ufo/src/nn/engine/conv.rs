@@ -1,6 +1,9 @@
 //! Dense 2D convolution kernels on padded NCHW activations ([`Plane`]): forward, input
 //! gradient and weight gradient, with an AVX-512 path, an AVX2 + FMA path (CPUs without
 //! AVX-512, such as AMD's before Zen 4) and a portable one; [`isa`] picks one at run time.
+//! Where it picks AVX2, [`Pass::run`] and [`Pass::weight_grad`] hand the 3x3 stride-1
+//! correlations to Winograd's F(2x2, 3x3) ([`super::winograd`]); [`Pass::run_on`] and
+//! [`Pass::weight_grad_on`] always run the direct kernels named.
 //!
 //! Written by hand because no Rust crate convolves at these shapes near the CPU's peak (burn's
 //! flex runs the lean 2D U-Net at about 39 GFLOP/s; the `gemm` crate on im2col patches reached
@@ -164,9 +167,44 @@ pub struct Pass<'a> {
 
 /// A raw pointer that may cross threads: every work item writes its own rows.
 #[derive(Clone, Copy)]
-struct Out(*mut f32);
+pub(crate) struct Out(pub(crate) *mut f32);
 unsafe impl Send for Out {}
 unsafe impl Sync for Out {}
+
+/// Runs `item(b, start, moments)` for every image `b` of `og` and every row `start` of
+/// `starts`, in parallel; with `stats`, each item's per-channel moments are merged in item
+/// order (so the same bits on any thread count).
+pub(crate) fn for_items(
+    og: Plane,
+    starts: &[usize],
+    stats: bool,
+    item: impl Fn(usize, usize, &mut [Moments]) + Sync,
+) -> Option<Vec<Moments>> {
+    let items: Vec<(usize, usize)> = (0..og.batch)
+        .flat_map(|b| starts.iter().map(move |&r| (b, r)))
+        .collect();
+    let per_item: Vec<Vec<Moments>> = items
+        .par_iter()
+        .map(|&(b, r)| {
+            let mut m = if stats {
+                vec![Moments::default(); og.channels]
+            } else {
+                Vec::new()
+            };
+            item(b, r, &mut m);
+            m
+        })
+        .collect();
+    stats.then(|| {
+        let mut total = vec![Moments::default(); og.channels];
+        for m in per_item {
+            for (t, v) in total.iter_mut().zip(m) {
+                t.merge(v);
+            }
+        }
+        total
+    })
+}
 
 /// The instruction set the engine's kernels (dense here, sparse in `nn::sparse_kernel`) run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -251,8 +289,23 @@ impl Pass<'_> {
     }
 
     /// Runs the pass into `out` (geometry `og`, border left untouched); with `stats`, returns
-    /// the moments of each output channel's values after the epilogue.
+    /// the moments of each output channel's values after the epilogue. A 3x3 stride-1
+    /// correlation runs as Winograd's F(2x2, 3x3) ([`super::winograd`]) where
+    /// the fastest kernels are the AVX2 ones.
     pub fn run(&self, out: &mut [f32], og: Plane, epi: &Epilogue, stats: bool) -> Option<Vec<Moments>> {
+        if isa() == Isa::Avx2
+            && super::winograd::enabled()
+            && let Some(origin) = super::winograd::origin(self)
+        {
+            self.check(og);
+            if let Some(s) = epi.scale {
+                assert_eq!(s.len(), og.channels);
+            }
+            if let Some(s) = epi.shift {
+                assert_eq!(s.len(), og.channels);
+            }
+            return super::winograd::run(self, origin, out, og, epi, stats);
+        }
         self.run_on(isa(), out, og, epi, stats)
     }
 
@@ -268,46 +321,34 @@ impl Pass<'_> {
             assert_eq!(s.len(), og.channels);
         }
         let ptr = Out(out.as_mut_ptr());
-        let items: Vec<(usize, usize)> = (0..og.batch)
-            .flat_map(|b| (0..og.height).map(move |r| (b, r)))
-            .collect();
-        let per_item: Vec<Vec<Moments>> = items
-            .par_iter()
-            .map(|&(b, r)| {
-                let p = ptr;
-                let mut m = if stats {
-                    vec![Moments::default(); og.channels]
-                } else {
-                    Vec::new()
-                };
-                // SAFETY: item (b, r) writes only row r of the planes of image b of `out`; the
-                // CPU has the instructions of `isa` (asserted).
-                unsafe {
-                    match isa {
-                        #[cfg(target_arch = "x86_64")]
-                        Isa::Avx512 => avx512::row(self, b, r, p.0, og, epi, &mut m),
-                        #[cfg(target_arch = "x86_64")]
-                        Isa::Avx2 => avx2::row(self, b, r, p.0, og, epi, &mut m),
-                        _ => portable_row(self, b, r, p.0, og, epi, &mut m),
-                    }
-                }
-                m
-            })
-            .collect();
-        stats.then(|| {
-            let mut total = vec![Moments::default(); og.channels];
-            for m in per_item {
-                for (t, v) in total.iter_mut().zip(m) {
-                    t.merge(v);
+        let rows: Vec<usize> = (0..og.height).collect();
+        for_items(og, &rows, stats, |b, r, m| {
+            let p = ptr;
+            // SAFETY: item (b, r) writes only row r of the planes of image b of `out`; the
+            // CPU has the instructions of `isa` (asserted).
+            unsafe {
+                match isa {
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx512 => avx512::row(self, b, r, p.0, og, epi, m),
+                    #[cfg(target_arch = "x86_64")]
+                    Isa::Avx2 => avx2::row(self, b, r, p.0, og, epi, m),
+                    _ => portable_row(self, b, r, p.0, og, epi, m),
                 }
             }
-            total
         })
     }
 
     /// The weight gradient: `dW[t][co][ci] = sum over images and output pixels of
     /// dout[co](r, x) * source[ci][r * row_step + tap.row][tap.col + x]`, `dout` in `dg`.
+    /// A 3x3 stride-1 correlation's runs as Winograd's ([`super::winograd::weight_grad`])
+    /// where the fastest kernels are the AVX2 ones.
     pub fn weight_grad(&self, dout: &[f32], dg: Plane) -> Vec<f32> {
+        if isa() == Isa::Avx2
+            && super::winograd::enabled()
+            && let Some(origin) = super::winograd::origin(self)
+        {
+            return super::winograd::weight_grad(self, origin, dout, dg);
+        }
         self.weight_grad_on(isa(), dout, dg)
     }
 

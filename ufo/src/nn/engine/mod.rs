@@ -2,7 +2,9 @@
 //! padded NCHW activations, as burn custom ops with their own backward.
 //!
 //! - [`plane`]: the layout (a zero border around every plane);
-//! - [`conv`]: the convolution kernels (forward, input and weight gradients; AVX-512 and portable);
+//! - [`conv`]: the convolution kernels (forward, input and weight gradients; AVX-512, AVX2 and
+//!   portable);
+//! - [`winograd`]: Winograd's F(2x2, 3x3) for the 3x3 stride-1 passes on AVX2;
 //! - [`norm`]: batch normalisation and ReLU, fused, on planes and on rows;
 //! - [`resize`]: bilinear resizing;
 //! - [`ops`]: the burn custom ops over all of them, with their backward;
@@ -15,3 +17,4 @@ pub mod ops;
 pub mod plane;
 pub mod profile;
 pub mod resize;
+pub mod winograd;
