@@ -2,23 +2,26 @@
 //! dilation-1 correlation (the forward of such a convolution, and its input gradient, the
 //! flipped kernel over the output gradient): each 2x2 block of output pixels ("tile") costs
 //! 16 multiply-adds per input and output channel instead of the direct kernel's 36 (Lavin and
-//! Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). Used by [`Pass::run`] on
-//! CPUs whose fastest kernels are the AVX2 ones, where the direct tile reaches about 35-45% of
-//! the FMA peak; with AVX-512 the direct kernel stays (`UFO_ENGINE_WINOGRAD=0` turns it off
-//! anywhere, to compare).
+//! Gray, "Fast Algorithms for Convolutional Neural Networks", 2016). Used by [`Pass::run`] and
+//! [`Pass::weight_grad`] on CPUs whose fastest kernels are the AVX2 ones, where the direct tile
+//! reaches half the FMA peak or less; with AVX-512 the direct kernels stay
+//! (`UFO_ENGINE_WINOGRAD=0` turns it off anywhere, to compare).
 //!
 //! Written by hand for the same reason as [`super::conv`]: no crate runs it on this layout.
 //!
-//! # Per work item (one image, [`TR`] rows of tiles: twice as many output rows)
+//! # Per work item (one image, two rows of tiles: four output rows)
 //! 1. Input transform `V = B^T d B` of every tile's 4x4 source patch, per input channel, 8
 //!    tiles a vector: the four source rows are deinterleaved into even and odd columns, so that
 //!    the patch columns of 8 consecutive tiles are 4 plain vector loads.
 //! 2. For each of the 16 transformed positions `xi`, a product `M[xi] = U[xi] V[xi]` over the
-//!    input channels: a register tile of [`CB`] output channels x 16 tiles, like the direct one.
+//!    input channels: a register tile of 6 output channels x 16 tiles, like the direct one.
 //! 3. Output transform `Y = A^T M A`, the epilogue (scale, shift, ReLU), the even and odd
 //!    output columns interleaved back and stored; the moments of the stored values per row.
 //!
-//! The weights' transform `U = G g G^T` is computed per call (`16 c_out c_in` values).
+//! The weights' transform `U = G g G^T` is computed per call (`16 c_out c_in` values). The
+//! weight gradient is `G^T dU G` with `dU[xi] = sum over tiles of (A dY A^T)[xi] V[xi]`: the
+//! same input transform, the output gradient's transform, products summed over the tiles of a
+//! band of rows into accumulators, the bands' sums added in order.
 //! Sums run in a fixed order whatever the thread count: the results are the same bits on 1
 //! and 2 threads. They differ from the direct kernel's by rounding (the transforms add and
 //! subtract before the products): the tests bound the difference.
@@ -37,6 +40,8 @@ const L: usize = 8;
 const TB: usize = 2 * L;
 /// Tile rows of a work item: they share the transforms of their common source rows.
 const TR: usize = 2;
+/// The kernel transform of F(2x2, 3x3): `U = G g G^T`.
+const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
 
 /// Whether [`Pass::run`] may use this path: not when `UFO_ENGINE_WINOGRAD` is `0` or `off`.
 pub fn enabled() -> bool {
@@ -75,7 +80,6 @@ fn transform_weights(pass: &Pass, origin: (usize, usize)) -> Vec<f32> {
     for (t, tap) in pass.taps.iter().enumerate() {
         at[(tap.row - origin.0) * 3 + (tap.col - origin.1)] = t;
     }
-    const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
     let mut u = vec![0.0f32; 16 * blocks * c_in * CB];
     for co in 0..c_out {
         let (blk, j) = (co / CB, co % CB);
@@ -167,7 +171,7 @@ pub fn weight_grad(pass: &Pass, origin: (usize, usize), dout: &[f32], dg: Plane)
         let partial: Vec<Vec<f32>> = items
             .par_iter()
             // SAFETY: the CPU has AVX2 and FMA (asserted); the kernel reads the source rows
-            // and columns the taps reach (asserted inside it) and past them zeros from a copy.
+            // and columns the taps reach (asserted above) and past them zeros from a copy.
             .map(|&(b, tr)| {
                 avx2::SCRATCH.with_borrow_mut(|s| unsafe {
                     avx2::weight_grad_band(pass, origin, dout, dg, b, tr, band, chunk, s)
@@ -181,7 +185,6 @@ pub fn weight_grad(pass: &Pass, origin: (usize, usize), dout: &[f32], dg: Plane)
             }
         }
         // dg = G^T dU G, into the pass's tap order.
-        const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
         let mut at = [0usize; 9];
         for (t, tap) in pass.taps.iter().enumerate() {
             at[(tap.row - origin.0) * 3 + (tap.col - origin.1)] = t;
