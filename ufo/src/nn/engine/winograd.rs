@@ -34,10 +34,8 @@ use super::plane::Plane;
 
 /// Output channels of the product's register tile.
 const CB: usize = 6;
-/// f32 lanes of an AVX2 vector.
-const L: usize = 8;
-/// Tiles of the product's register tile (two vectors).
-const TB: usize = 2 * L;
+/// Tiles of the product's register tile (two AVX2 vectors of 8 lanes).
+const TB: usize = 16;
 /// Tile rows of a work item: they share the transforms of their common source rows.
 const TR: usize = 2;
 /// The kernel transform of F(2x2, 3x3): `U = G g G^T`.
@@ -219,28 +217,10 @@ pub fn weight_grad(pass: &Pass, origin: (usize, usize), dout: &[f32], dg: Plane)
 mod avx2 {
     use std::arch::x86_64::*;
 
+    use super::super::conv::avx2::{L, hsum, lanes};
     use super::super::conv::{Epilogue, Moments, Pass};
     use super::super::plane::Plane;
-    use super::{CB, L, TB, TR};
-
-    /// The first `valid` lanes (all from 8 on) as a mask.
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    fn lanes(valid: usize) -> __m256i {
-        _mm256_cmpgt_epi32(
-            _mm256_set1_epi32(valid.min(L) as i32),
-            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-        )
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    fn hsum(v: __m256) -> f32 {
-        let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
-        let odd = _mm_movehdup_ps(s);
-        let pairs = _mm_add_ps(s, odd);
-        _mm_cvtss_f32(_mm_add_ss(pairs, _mm_movehl_ps(odd, pairs)))
-    }
+    use super::{CB, TB, TR};
 
     thread_local! {
         /// Per-thread scratch: row segment, even/odd columns, column transforms, V, M (or the
