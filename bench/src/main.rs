@@ -126,6 +126,12 @@ enum Command {
         /// LiDAR frame) or `terrain` (from the local ground); `train` uses the same.
         #[arg(long, value_enum, default_value_t = CropArg::Terrain)]
         height_crop: CropArg,
+        /// Aggregate each scan at its start's pose, as the paper's method reads, instead of
+        /// moving each return into the world at its own time within the sweep (the default:
+        /// the SLAM poses of the frame and the next one interpolated, as a LiDAR-inertial
+        /// front end deskews).
+        #[arg(long)]
+        no_deskew: bool,
     },
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
     /// from OUT/checkpoint when interrupted).
@@ -430,9 +436,10 @@ fn dispatch(command: Command) -> Result<()> {
             seg_steps,
             seg_seed,
             height_crop,
+            no_deskew,
         } => {
             let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, &recordings, &out)?;
-            let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into())?;
+            let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into(), !no_deskew)?;
             console::print_audit(&results, &out);
         }
         Command::Train {

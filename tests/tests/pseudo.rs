@@ -6,7 +6,8 @@ use sim::simulate::Simulator;
 use sim::{BevGrid, Class, Frame, Scenario, UNKNOWN_LABEL, World};
 use ufo::Segmenter;
 use ufo::pseudo::aggregate::{
-    LabelledPoints, PseudoConfig, aggregate, aggregate_all, aggregate_naive, label_points, label_points_exact,
+    LabelledPoints, PseudoConfig, SweepMotion, aggregate, aggregate_all, aggregate_naive, label_points,
+    label_points_exact, label_points_exact_deskewed,
 };
 use ufo::pseudo::audit::Audit;
 
@@ -173,6 +174,33 @@ fn pseudo_labels_from_the_exact_images_match_the_exact_aggregated_truth_and_nois
     // returns it then missed were dropped as occluded; of the 2,207 cells they add, 1,253 agree
     // with the world truth, fewer than the rest do).
     assert!(a0 > 0.77, "exact segmentation pseudo-labels vs world truth: {a0}");
+}
+
+/// Each return is measured at its own time in the sweep: moved into the world at that time's
+/// pose, the exact aggregated truth agrees with the world truth on more cells than with every
+/// return at the scan's start pose (on the default scenario 93.3% against 90.8% on `eval_00`).
+#[test]
+fn deskewed_returns_aggregate_closer_to_the_world_truth() {
+    let frames = frames(24);
+    let cfg = config();
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
+    let accuracy = |deskew: bool| {
+        let points: Vec<LabelledPoints> = (0..frames.len())
+            .map(|k| {
+                let motion = deskew.then(|| SweepMotion::of(&frames, k).expect("motion"));
+                label_points_exact_deskewed(&frames[k], motion.as_ref(), &cfg)
+            })
+            .collect();
+        let exact = aggregate_all(&cfg, &points, &poses);
+        let mut audit = Audit::default();
+        for (k, e) in exact.iter().enumerate() {
+            audit.add(e, e, &frames[k].bev_truth.as_ref().expect("truth").labels);
+        }
+        audit.report().accuracy_vs_world.expect("cells")
+    };
+    let (skewed, deskewed) = (accuracy(false), accuracy(true));
+    eprintln!("exact aggregated vs world: {skewed:.4} at the scans' start poses, {deskewed:.4} deskewed");
+    assert!(deskewed > skewed + 0.005, "{deskewed} vs {skewed}");
 }
 
 #[test]

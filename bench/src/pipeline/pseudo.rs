@@ -12,7 +12,9 @@ use serde::Serialize;
 use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, UNKNOWN_LABEL};
 use ufo::crop::Heights;
-use ufo::pseudo::aggregate::{LabelledPoints, PseudoConfig, aggregate_all, label_points, label_points_exact};
+use ufo::pseudo::aggregate::{
+    LabelledPoints, PseudoConfig, SweepMotion, aggregate_all, label_points_deskewed, label_points_exact_deskewed,
+};
 use ufo::pseudo::audit::{Audit, AuditReport};
 
 use crate::pipeline::recordings::recordings;
@@ -133,12 +135,13 @@ pub fn run(
     segmenter: &ImageSegmenter,
     grid: Option<BevGrid>,
     crop: HeightCrop,
+    deskew: bool,
 ) -> Result<Vec<SequenceAudit>> {
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     segmenter.save(out)?;
     png::write_atomic(
         &out.join("pseudo.json"),
-        &serde_json::to_string_pretty(&serde_json::json!({ "height_crop": crop }))?,
+        &serde_json::to_string_pretty(&serde_json::json!({ "height_crop": crop, "deskew": deskew }))?,
     )?;
     let mut results = Vec::new();
     for file in recordings(input)? {
@@ -149,7 +152,7 @@ pub fn run(
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig::paper(grid).with_crop(crop);
+        let cfg = PseudoConfig::paper(grid).with_crop(crop).with_deskew(deskew);
         let bar = ProgressBar::new(frames.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
@@ -161,11 +164,14 @@ pub fn run(
         // Frames in parallel (each one's labels are a function of the frame alone).
         let labelled: Vec<(LabelledPoints, Option<LabelledPoints>, LabelledPoints)> = frames
             .par_iter()
-            .map(|f| {
+            .enumerate()
+            .map(|(k, f)| {
                 let seg = segmenter.segment(f);
-                let points = label_points(f, &cfg, &seg);
-                let visible = has_depth.then(|| label_points(f, &visible_cfg, &seg));
-                let exact = label_points_exact(f, &cfg);
+                let motion = cfg.deskew.then(|| SweepMotion::of(&frames, k)).flatten();
+                let m = motion.as_ref();
+                let points = label_points_deskewed(f, m, &cfg, &seg);
+                let visible = has_depth.then(|| label_points_deskewed(f, m, &visible_cfg, &seg));
+                let exact = label_points_exact_deskewed(f, m, &cfg);
                 bar.inc(1);
                 (points, visible, exact)
             })

@@ -160,7 +160,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
         &pseudo_dir,
     )?;
     let crop = scenario.spec.pipeline.height_crop;
-    let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop)?;
+    let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop, true)?;
     if recordings.is_some() {
         frames = audit.iter().map(|a| a.frames).sum();
     }
@@ -457,18 +457,19 @@ fn kept_weights(t: &TrainSummary) -> String {
 /// The pseudo-label audit, one row per sequence.
 pub fn audit_table(audit: &[SequenceAudit]) -> String {
     let mut s = String::from(
-        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | mIoU (truth's classes) | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns below the floor, fixed crop: mean | max | terrain crop: mean | max | above the top, fixed | terrain |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| sequence | vs exact aggregated: Acc | mIoU | vs exact world: Acc | mIoU | mIoU (truth's classes) | exact labels aggregated, vs world: mIoU | AUROC(u) | unoccluded points only, vs world: Acc | mIoU | in-view returns below the floor, fixed crop: mean | max | terrain crop: mean | max | above the top, fixed | terrain |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for a in audit {
         let (r, v) = (&a.audit, &a.visible_only);
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             a.sequence,
             pct(r.accuracy_vs_exact_aggregated),
             pct(r.mean_iou_vs_exact_aggregated),
             pct(r.accuracy_vs_world),
             pct(r.mean_iou_vs_world),
             pct(r.mean_iou_vs_world_truth_classes),
+            pct(r.mean_iou_exact_aggregated_vs_world),
             r.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
             pct(v.accuracy_vs_world),
             pct(v.mean_iou_vs_world),
@@ -484,7 +485,10 @@ pub fn audit_table(audit: &[SequenceAudit]) -> String {
     s.push_str(&format!(
         "\nThe paper's projection labels every point that projects into the image, occluded ones with the \
          occluder's class; `unoccluded points only` keeps the points the depth image shows (only a simulator can): \
-         the difference is what occlusion costs. Height crop (-3, 5) m: `fixed` is the paper's (z in the LiDAR \
+         the difference is what occlusion costs. `exact labels aggregated` is the same aggregation fed with the \
+         points' exact classes, scored against the world truth on the same cells: what the aggregation itself \
+         costs (the world truth is each cell's top surface; the vote counts every return in the cell, the ground \
+         under a crown too), the ceiling of any segmenter's pseudo-labels and of the exact rows of Table I. Height crop (-3, 5) m: `fixed` is the paper's (z in the LiDAR \
          frame), `terrain` measures heights from the local ground; shares of each frame's in-view returns inside the \
          BEV crop below the crop's floor (ground and what stands on it, lost) and above its top (beyond the \
          vehicle's reach); these pseudo-labels and networks use the `{crop}` crop.\n"

@@ -186,6 +186,7 @@ mod tests {
             &seg,
             None,
             scenario.spec.pipeline.height_crop,
+            true,
         )
         .expect("pseudo-labels");
         let (_, train, validation) = load_training(&dir, &dir.join("pseudo"), &seg, 1).expect("load");

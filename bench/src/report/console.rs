@@ -12,13 +12,22 @@ use crate::report::pct;
 
 pub fn print_audit(results: &[SequenceAudit], out: &Path) {
     println!(
-        "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>13} {:>7} {:>8}",
-        "sequence", "frames", "acc/agg %", "mIoU/agg", "acc/world", "mIoU/world", "truth classes", "AUROC", "ref fr/s"
+        "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>13} {:>12} {:>7} {:>8}",
+        "sequence",
+        "frames",
+        "acc/agg %",
+        "mIoU/agg",
+        "acc/world",
+        "mIoU/world",
+        "truth classes",
+        "agg vs world",
+        "AUROC",
+        "ref fr/s"
     );
     for r in results {
         let a = &r.audit;
         println!(
-            "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>13} {:>7} {:>8.0}",
+            "{:<10} {:>6} {:>10} {:>10} {:>10} {:>10} {:>13} {:>12} {:>7} {:>8.0}",
             r.sequence,
             r.frames,
             pct(a.accuracy_vs_exact_aggregated),
@@ -26,6 +35,7 @@ pub fn print_audit(results: &[SequenceAudit], out: &Path) {
             pct(a.accuracy_vs_world),
             pct(a.mean_iou_vs_world),
             pct(a.mean_iou_vs_world_truth_classes),
+            pct(a.mean_iou_exact_aggregated_vs_world),
             a.uncertainty_auroc.map_or("n/a".into(), |v| format!("{v:.3}")),
             r.reference_frames_per_s
         );

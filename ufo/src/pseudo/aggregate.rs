@@ -42,6 +42,10 @@ pub struct PseudoConfig {
     /// its depth (plus 5 cm); `None` keeps every point that projects into the image, as the
     /// paper does (a real camera gives no depth image).
     pub visibility_tolerance: Option<f32>,
+    /// Move each return into the world at its own time within the sweep ([`SweepMotion`]);
+    /// the paper's: off (each scan at its start's pose). Read by the callers of
+    /// [`label_points_deskewed`], which are given the motion.
+    pub deskew: bool,
 }
 
 impl PseudoConfig {
@@ -57,7 +61,13 @@ impl PseudoConfig {
             z_range_m: (-3.0, 5.0),
             crop: HeightCrop::Fixed,
             visibility_tolerance: None,
+            deskew: false,
         }
+    }
+
+    /// The same with each return moved into the world at its own time ([`SweepMotion`]).
+    pub fn with_deskew(self, deskew: bool) -> PseudoConfig {
+        PseudoConfig { deskew, ..self }
     }
 
     /// The same with heights measured by `crop`.
@@ -93,9 +103,62 @@ pub struct PseudoLabels {
     pub points: Vec<u32>,
 }
 
+/// The LiDAR's motion over one sweep, to undo the skew of its points: each return is measured
+/// in the LiDAR frame of its own firing time, `time_offset_s` after the scan's start, while the
+/// frame's pose is that of the start (at 5 m/s the returns ahead, fired half a turn in, sit
+/// 0.25 m from where the start's pose puts them). The pose `dt` after the start is the frame's
+/// SLAM pose moved by the share `dt / span` of the motion to the next frame's (the last frame
+/// of a sequence carries on the motion from the one before): what a LiDAR-inertial front end
+/// such as LIO-SAM does with its odometry, from recorded data alone.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SweepMotion {
+    start: Pose,
+    /// Motion from frame `a` to frame `b` in `a`'s frame, over `span_s`.
+    delta: Pose,
+    span_s: f32,
+}
+
+impl SweepMotion {
+    /// The motion of frame `k` of a sequence; `None` for a sequence of one frame or where
+    /// stamps do not increase.
+    pub fn of(frames: &[Frame], k: usize) -> Option<SweepMotion> {
+        let (a, b) = if k + 1 < frames.len() {
+            (k, k + 1)
+        } else if k >= 1 && k < frames.len() {
+            (k - 1, k)
+        } else {
+            return None;
+        };
+        let span_s = (frames[b].stamp_s - frames[a].stamp_s) as f32;
+        let (from, to) = (frames[a].slam_world_from_lidar, frames[b].slam_world_from_lidar);
+        SweepMotion::new(frames[k].slam_world_from_lidar, from, to, span_s)
+    }
+
+    /// The motion of a sweep starting at `start`, moving as from `from` to `to` in `span_s`
+    /// seconds (in `from`'s frame); `None` unless `span_s` is positive.
+    pub fn new(start: Pose, from: Pose, to: Pose, span_s: f32) -> Option<SweepMotion> {
+        (span_s > 0.0).then(|| SweepMotion {
+            start,
+            delta: from.inverse() * to,
+            span_s,
+        })
+    }
+
+    /// The LiDAR's pose `dt_s` after the scan's start.
+    pub fn pose_at(&self, dt_s: f32) -> Pose {
+        self.start * Pose::IDENTITY.lerp(&self.delta, dt_s / self.span_s)
+    }
+}
+
 /// Eq. 1: the frame's returns that project into its image (and, with a tolerance, that the
-/// depth image shows unoccluded), labelled by `label_of(point index, pixel index)`.
-fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) -> u8) -> LabelledPoints {
+/// depth image shows unoccluded), labelled by `label_of(point index, pixel index)`; moved into
+/// the world by the frame's pose, or with `motion` by the pose at each return's own time.
+fn project(
+    frame: &Frame,
+    motion: Option<&SweepMotion>,
+    cfg: &PseudoConfig,
+    label_of: impl Fn(usize, usize) -> u8,
+) -> LabelledPoints {
     let cam = &frame.camera;
     let img = &frame.image;
     let mut out = LabelledPoints::default();
@@ -116,7 +179,10 @@ fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) ->
         if class == UNKNOWN_LABEL {
             continue;
         }
-        out.world.push(frame.slam_world_from_lidar * p.position());
+        out.world.push(match motion {
+            Some(m) => m.pose_at(p.time_offset_s) * p.position(),
+            None => frame.slam_world_from_lidar * p.position(),
+        });
         out.class.push(class);
     }
     out
@@ -124,13 +190,28 @@ fn project(frame: &Frame, cfg: &PseudoConfig, label_of: impl Fn(usize, usize) ->
 
 /// Labels a frame's points with a segmentation of its image (class per pixel).
 pub fn label_points(frame: &Frame, cfg: &PseudoConfig, segmentation: &[u8]) -> LabelledPoints {
-    project(frame, cfg, |_, pixel| segmentation[pixel])
+    project(frame, None, cfg, |_, pixel| segmentation[pixel])
+}
+
+/// [`label_points`] with each return moved into the world at its own time ([`SweepMotion`]).
+pub fn label_points_deskewed(
+    frame: &Frame,
+    motion: Option<&SweepMotion>,
+    cfg: &PseudoConfig,
+    segmentation: &[u8],
+) -> LabelledPoints {
+    project(frame, motion, cfg, |_, pixel| segmentation[pixel])
 }
 
 /// Labels a frame's points with their exact classes (the same points as `label_points`):
 /// the input of the exact aggregated truth.
 pub fn label_points_exact(frame: &Frame, cfg: &PseudoConfig) -> LabelledPoints {
-    project(frame, cfg, |k, _| frame.scan.points[k].class)
+    project(frame, None, cfg, |k, _| frame.scan.points[k].class)
+}
+
+/// [`label_points_exact`] with each return moved into the world at its own time.
+pub fn label_points_exact_deskewed(frame: &Frame, motion: Option<&SweepMotion>, cfg: &PseudoConfig) -> LabelledPoints {
+    project(frame, motion, cfg, |k, _| frame.scan.points[k].class)
 }
 
 /// Eq. 2-4 for reference frame `t` from every frame's labelled points and SLAM poses.
@@ -239,4 +320,30 @@ pub fn aggregate_naive(cfg: &PseudoConfig, frames: &[Frame], segmentations: &[Ve
     }
     let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
     aggregate(cfg, &points, &poses, t)
+}
+
+#[cfg(test)]
+mod tests {
+    use parry3d::math::Rot3;
+
+    use super::*;
+
+    /// A LiDAR moving 0.5 m forward and turning 0.1 rad left in 0.1 s: half-way through the sweep
+    /// it is at x = 0.25 m, turned 0.05 rad, so a return 10 m straight ahead of it then is at
+    /// (0.25 + 10 cos 0.05, 10 sin 0.05) in the world; at the start and the end, the two poses.
+    #[test]
+    fn the_pose_within_a_sweep_interpolates_the_motion() {
+        let from = Pose::from_parts(Vector::new(2.0, 1.0, 0.0), Rot3::IDENTITY);
+        let to = Pose::from_parts(Vector::new(2.5, 1.0, 0.0), Rot3::from_rotation_z(0.1));
+        assert_eq!(SweepMotion::new(Pose::IDENTITY, from, to, 0.0), None);
+        let m = SweepMotion::new(Pose::IDENTITY, from, to, 0.1).expect("motion");
+        let p = m.pose_at(0.05) * Vector::new(10.0, 0.0, 0.0);
+        let expect = Vector::new(0.25 + 10.0 * 0.05f32.cos(), 10.0 * 0.05f32.sin(), 0.0);
+        assert!((p - expect).length() < 1e-4, "{p:?} vs {expect:?}");
+        assert!((m.pose_at(0.0).translation - Vector::ZERO).length() < 1e-6);
+        let end = m.pose_at(0.1);
+        assert!((end.translation - Vector::new(0.5, 0.0, 0.0)).length() < 1e-5);
+        let turned = end.rotation * Vector::X - Vector::new(0.1f32.cos(), 0.1f32.sin(), 0.0);
+        assert!(turned.length() < 1e-5, "{turned:?}");
+    }
 }

@@ -1,5 +1,7 @@
 //! The audit only a simulator can give: pseudo-labels against the exact aggregated truth (the
-//! same aggregation fed with exact point labels) and against the exact world truth; and how
+//! same aggregation fed with exact point labels) and against the exact world truth; the exact
+//! aggregated truth itself against the world truth, on the same cells (what the aggregation
+//! costs with a perfect segmenter: the ceiling of any pseudo-label against the world); and how
 //! well the uncertainty predicts errors (AUROC, error rate per uncertainty bin).
 
 use serde::Serialize;
@@ -16,6 +18,8 @@ pub const BINS: usize = 10;
 pub struct Audit {
     pub vs_exact_aggregated: ConfusionMatrix,
     pub vs_world: ConfusionMatrix,
+    /// The exact aggregated truth against the world truth, on the cells the pseudo-label knows.
+    pub exact_aggregated_vs_world: ConfusionMatrix,
     scores: Vec<f32>,
     wrong: Vec<bool>,
     bin_cells: [u64; BINS],
@@ -42,6 +46,15 @@ pub struct AuditReport {
     pub reliability: Vec<(f32, u64, Option<f64>)>,
     /// Confusion matrix against the world truth, `[truth][prediction]`.
     pub confusion_vs_world: Vec<Vec<u64>>,
+    /// The exact aggregated truth (the aggregation of exact point labels) against the world
+    /// truth on the same cells as `*_vs_world`: the aggregation's own error, which no segmenter
+    /// can remove (the world truth is the top surface of each cell; the aggregation votes over
+    /// every return in it, ground under a crown included).
+    pub accuracy_exact_aggregated_vs_world: Option<f64>,
+    pub mean_iou_exact_aggregated_vs_world: Option<f64>,
+    pub iou_exact_aggregated_vs_world: Vec<(String, Option<f64>)>,
+    /// `[truth][exact aggregated]`.
+    pub confusion_exact_aggregated_vs_world: Vec<Vec<u64>>,
 }
 
 impl Audit {
@@ -49,6 +62,13 @@ impl Audit {
     pub fn add(&mut self, pseudo: &PseudoLabels, exact_aggregated: &PseudoLabels, world: &[u8]) {
         self.add_without_world(pseudo, exact_aggregated);
         self.vs_world.add(world, &pseudo.labels);
+        let known: Vec<u8> = exact_aggregated
+            .labels
+            .iter()
+            .zip(&pseudo.labels)
+            .map(|(&e, &p)| if p == UNKNOWN_LABEL { UNKNOWN_LABEL } else { e })
+            .collect();
+        self.exact_aggregated_vs_world.add(world, &known);
         for ((&p, &u), &w) in pseudo.labels.iter().zip(&pseudo.uncertainty).zip(world) {
             if p == UNKNOWN_LABEL || w == UNKNOWN_LABEL {
                 continue;
@@ -77,10 +97,7 @@ impl Audit {
             accuracy_vs_world: self.vs_world.overall_accuracy(),
             mean_iou_vs_world: self.vs_world.mean_iou(),
             mean_iou_vs_world_truth_classes: self.vs_world.mean_iou_truth_classes(),
-            iou_vs_world: Class::ALL
-                .iter()
-                .map(|&c| (c.name().to_string(), self.vs_world.iou(c)))
-                .collect(),
+            iou_vs_world: per_class(&self.vs_world),
             uncertainty_auroc: auroc(&self.scores, &self.wrong),
             reliability: (0..BINS)
                 .map(|b| {
@@ -92,6 +109,57 @@ impl Audit {
                 })
                 .collect(),
             confusion_vs_world: self.vs_world.counts.iter().map(|r| r.to_vec()).collect(),
+            accuracy_exact_aggregated_vs_world: self.exact_aggregated_vs_world.overall_accuracy(),
+            mean_iou_exact_aggregated_vs_world: self.exact_aggregated_vs_world.mean_iou(),
+            iou_exact_aggregated_vs_world: per_class(&self.exact_aggregated_vs_world),
+            confusion_exact_aggregated_vs_world: self
+                .exact_aggregated_vs_world
+                .counts
+                .iter()
+                .map(|r| r.to_vec())
+                .collect(),
         }
+    }
+}
+
+fn per_class(m: &ConfusionMatrix) -> Vec<(String, Option<f64>)> {
+    Class::ALL.iter().map(|&c| (c.name().to_string(), m.iou(c))).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn labels(labels: Vec<u8>) -> PseudoLabels {
+        let n = labels.len();
+        PseudoLabels {
+            labels,
+            uncertainty: vec![0.0; n],
+            points: vec![1; n],
+        }
+    }
+
+    /// The exact aggregated truth is scored against the world on the pseudo-label's cells only:
+    /// world [0, 0, 1, 1], exact aggregated [0, 1, 1, 1], pseudo-label unknown on cell 1 ->
+    /// cells 0, 2, 3 all agree; with cell 1 known -> class 0: TP 1, FN 1 -> IoU 1/2, class 1:
+    /// TP 2, FP 1 -> IoU 2/3, accuracy 3/4.
+    #[test]
+    fn exact_aggregated_vs_world_on_the_pseudo_labels_cells() {
+        let (u, world) = (UNKNOWN_LABEL, [0u8, 0, 1, 1]);
+        let exact = labels(vec![0, 1, 1, 1]);
+        let mut a = Audit::default();
+        a.add(&labels(vec![0, u, 1, 0]), &exact, &world);
+        let r = a.report();
+        assert_eq!(r.accuracy_exact_aggregated_vs_world, Some(1.0));
+        assert_eq!(r.mean_iou_exact_aggregated_vs_world, Some(1.0));
+        assert_eq!(r.accuracy_vs_world, Some(2.0 / 3.0));
+        let mut a = Audit::default();
+        a.add(&labels(vec![0, 0, 1, 0]), &exact, &world);
+        let r = a.report();
+        assert_eq!(r.accuracy_exact_aggregated_vs_world, Some(0.75));
+        let m = r.mean_iou_exact_aggregated_vs_world.expect("two classes");
+        assert!((m - (0.5 + 2.0 / 3.0) / 2.0).abs() < 1e-12, "{m}");
+        assert_eq!(r.confusion_exact_aggregated_vs_world[0][1], 1);
+        assert_eq!(r.iou_exact_aggregated_vs_world[0].1, Some(0.5));
     }
 }
