@@ -13,6 +13,7 @@ use sim::{BevGrid, Frame, UNKNOWN_LABEL};
 
 use crate::crop::{HeightCrop, Heights};
 use crate::nn::sparse::Coord;
+use crate::pseudo::aggregate::SweepMotion;
 
 /// The voxel grid of a preset, in the LiDAR frame.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -84,6 +85,13 @@ impl ScanInput {
     /// Eq. 1 for every return of the frame: project into the image and look up the feature
     /// map's pixel (the map may be smaller than the image).
     pub fn from_frame(frame: &Frame, features: FeatureMap) -> ScanInput {
+        ScanInput::from_frame_deskewed(frame, None, features)
+    }
+
+    /// [`ScanInput::from_frame`] with each return moved into the LiDAR frame of the scan's start
+    /// by `motion` ([`SweepMotion::past`]), as the pseudo-labels place it; the pixel is still
+    /// the one the return projects to where it was measured.
+    pub fn from_frame_deskewed(frame: &Frame, motion: Option<&SweepMotion>, features: FeatureMap) -> ScanInput {
         let (iw, ih) = (frame.image.width as usize, frame.image.height as usize);
         let mut out = ScanInput {
             features,
@@ -91,7 +99,8 @@ impl ScanInput {
         };
         for p in frame.scan.points.iter().filter(|p| p.is_return()) {
             let v = p.position();
-            out.points.push([v.x, v.y, v.z]);
+            let d = motion.map_or(v, |m| m.pose_at(p.time_offset_s) * v);
+            out.points.push([d.x, d.y, d.z]);
             let pixel = frame.camera.project(v).map_or(u32::MAX, |(u, v, _)| {
                 let fx = (u as usize * out.features.width / iw.max(1)).min(out.features.width.saturating_sub(1));
                 let fy = (v as usize * out.features.height / ih.max(1)).min(out.features.height.saturating_sub(1));

@@ -163,14 +163,20 @@ pub fn train_and_predict(
             seed,
             crop: p.crop,
         };
-        train_on(
-            &p.train_frames,
-            &p.validation_frames,
-            &p.grid,
-            &p.seg,
-            &model_dir(variant, weighted, seed),
-            &opt,
-        )
+        let dir = model_dir(variant, weighted, seed);
+        let go = || train_on(&p.train_frames, &p.validation_frames, &p.grid, &p.seg, &dir, &opt);
+        match go() {
+            // This job made its recordings and pseudo-labels afresh: a checkpoint left by a run
+            // of another configuration or on other frames is stale, not an interrupted training
+            // of this one (which resumes).
+            Err(e) if is_stale_checkpoint(&e) => {
+                crate::progress::line(&format!("{e:#}: starting over"));
+                let checkpoint = dir.join("checkpoint");
+                std::fs::remove_dir_all(&checkpoint).with_context(|| format!("removing {}", checkpoint.display()))?;
+                go()
+            }
+            other => other,
+        }
     })?
     .into_iter();
     let mut results = Vec::new();
@@ -212,6 +218,15 @@ fn method_result(method: String, variant: Variant, weighted: bool, runs: Vec<See
         converged: runs.iter().all(|r| r.train.report.plateaued),
         seeds: runs,
     }
+}
+
+/// A training refused because its checkpoint was written with another configuration or on
+/// other frames.
+fn is_stale_checkpoint(e: &anyhow::Error) -> bool {
+    matches!(
+        e.downcast_ref::<ufo::train::TrainError>(),
+        Some(ufo::train::TrainError::ConfigChanged { .. } | ufo::train::TrainError::DataChanged { .. })
+    )
 }
 
 #[cfg(test)]

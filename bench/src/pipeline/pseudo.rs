@@ -111,20 +111,29 @@ impl CropStats {
 /// The height crop a `pseudo-label` folder was made with (`pseudo.json`; folders written
 /// before it: the paper's fixed crop).
 pub fn height_crop(labels: &Path) -> Result<HeightCrop> {
+    setting(labels, "height_crop", "\"fixed\" or \"terrain\"", HeightCrop::Fixed)
+}
+
+/// Whether a `pseudo-label` folder's returns were deskewed (`pseudo.json`; folders written
+/// before the field: not); the network's input follows it.
+pub fn deskew(labels: &Path) -> Result<bool> {
+    setting(labels, "deskew", "true or false", false)
+}
+
+/// A field of `labels/pseudo.json`; `absent` where the file or the field is missing.
+fn setting<T: serde::de::DeserializeOwned>(labels: &Path, name: &str, expected: &str, absent: T) -> Result<T> {
     let path = labels.join("pseudo.json");
     match std::fs::read_to_string(&path) {
         Ok(text) => {
             let v: serde_json::Value =
                 serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
-            let field = v.get("height_crop").cloned().unwrap_or(serde_json::Value::Null);
-            serde_json::from_value(field.clone()).with_context(|| {
-                format!(
-                    "{}: field `height_crop` = {field}: expected \"fixed\" or \"terrain\"",
-                    path.display()
-                )
-            })
+            let Some(field) = v.get(name).cloned() else {
+                return Ok(absent);
+            };
+            serde_json::from_value(field.clone())
+                .with_context(|| format!("{}: field `{name}` = {field}: expected {expected}", path.display()))
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(HeightCrop::Fixed),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(absent),
         Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
     }
 }

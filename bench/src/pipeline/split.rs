@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use sim::BevGrid;
+use ufo::pseudo::aggregate::SweepMotion;
 use ufo::train::TrainSample;
 use ufo::voxel::ScanInput;
 
@@ -100,6 +101,8 @@ pub fn load_split(
     );
     let mut grid = None;
     let mut out = Vec::new();
+    // The network sees each return where the pseudo-labels put it.
+    let deskew = crate::pipeline::pseudo::deskew(labels)?;
     for file in files {
         let name = file.name.clone();
         let label_path = labels.join(&name).join("labels.safetensors");
@@ -131,7 +134,8 @@ pub fn load_split(
             let t = Instant::now();
             let features = seg.features(f);
             let features_ms = t.elapsed().as_secs_f64() * 1e3;
-            let scan = ScanInput::from_frame(f, features);
+            let motion = deskew.then(|| SweepMotion::past(&frames, k)).flatten();
+            let scan = ScanInput::from_frame_deskewed(f, motion.as_ref(), features);
             let p = &pseudo[k];
             out.push(SplitFrame {
                 sequence: name.clone(),

@@ -134,6 +134,18 @@ impl SweepMotion {
         SweepMotion::new(frames[k].slam_world_from_lidar, from, to, span_s)
     }
 
+    /// The motion of frame `k` as known when its scan arrives (from the frame before to it), in
+    /// the LiDAR frame of the scan's start: [`SweepMotion::pose_at`] then moves a return into
+    /// that frame, what the network's input needs online. `None` for the first frame.
+    pub fn past(frames: &[Frame], k: usize) -> Option<SweepMotion> {
+        if k == 0 || k >= frames.len() {
+            return None;
+        }
+        let span_s = (frames[k].stamp_s - frames[k - 1].stamp_s) as f32;
+        let (from, to) = (frames[k - 1].slam_world_from_lidar, frames[k].slam_world_from_lidar);
+        SweepMotion::new(Pose::IDENTITY, from, to, span_s)
+    }
+
     /// The motion of a sweep starting at `start`, moving as from `from` to `to` in `span_s`
     /// seconds (in `from`'s frame); `None` unless `span_s` is positive.
     pub fn new(start: Pose, from: Pose, to: Pose, span_s: f32) -> Option<SweepMotion> {
