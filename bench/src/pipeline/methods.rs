@@ -170,8 +170,11 @@ pub fn train_and_predict(
             // of another configuration or on other frames is stale, not an interrupted training
             // of this one (which resumes).
             Err(e) if is_stale_checkpoint(&e) => {
-                crate::progress::line(&format!("{e:#}: starting over"));
                 let checkpoint = dir.join("checkpoint");
+                crate::progress::line(&format!(
+                    "{}: a checkpoint of another configuration or of other frames, left by an earlier run: starting over",
+                    checkpoint.display()
+                ));
                 std::fs::remove_dir_all(&checkpoint).with_context(|| format!("removing {}", checkpoint.display()))?;
                 go()
             }
