@@ -488,7 +488,7 @@ pub fn audit_table(audit: &[SequenceAudit]) -> String {
          the difference is what occlusion costs. `exact labels aggregated` is the same aggregation fed with the \
          points' exact classes, scored against the world truth on the same cells: what the aggregation itself \
          costs (the world truth is each cell's top surface; the vote counts every return in the cell, the ground \
-         under a crown too), the ceiling of any segmenter's pseudo-labels and of the exact rows of Table I. Height crop (-3, 5) m: `fixed` is the paper's (z in the LiDAR \
+         under a crown too), the ceiling of any segmenter's pseudo-labels. Height crop (-3, 5) m: `fixed` is the paper's (z in the LiDAR \
          frame), `terrain` measures heights from the local ground; shares of each frame's in-view returns inside the \
          BEV crop below the crop's floor (ground and what stands on it, lost) and above its top (beyond the \
          vehicle's reach); these pseudo-labels and networks use the `{crop}` crop.\n"
