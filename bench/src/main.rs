@@ -132,6 +132,11 @@ enum Command {
         /// front end deskews).
         #[arg(long)]
         no_deskew: bool,
+        /// Let returns that the segmentation puts on the sky vote `void` (the sky's class in
+        /// the ten), as the paper's method reads, instead of dropping their votes (the default:
+        /// a return is a surface, so a sky label there is the segmentation's error).
+        #[arg(long)]
+        sky_as_void: bool,
     },
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
     /// from OUT/checkpoint when interrupted).
@@ -437,9 +442,14 @@ fn dispatch(command: Command) -> Result<()> {
             seg_seed,
             height_crop,
             no_deskew,
+            sky_as_void,
         } => {
             let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, &recordings, &out)?;
-            let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into(), !no_deskew)?;
+            let reading = pseudo::Reading {
+                deskew: !no_deskew,
+                skip_sky: !sky_as_void,
+            };
+            let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into(), reading)?;
             console::print_audit(&results, &out);
         }
         Command::Train {

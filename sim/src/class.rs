@@ -24,6 +24,18 @@ pub enum Class {
 /// from every score.
 pub const UNKNOWN_LABEL: u8 = 255;
 
+/// Label value an image segmentation gives the sky, where it tells the sky from the other
+/// void (RELLIS-3D's ontology does: its `sky` is merged into `void` only for the ten classes):
+/// no surface, so a LiDAR return that projects onto it was not measured there (an edge, the
+/// camera's blur, the segmentation's own bleeding). Scored as `void` ([`sky_as_void`]); the
+/// pseudo-labels can drop such returns' votes.
+pub const SKY_LABEL: u8 = Class::COUNT as u8;
+
+/// A segmentation's label in the ten classes: [`SKY_LABEL`] becomes `void`, the rest stay.
+pub fn sky_as_void(label: u8) -> u8 {
+    if label == SKY_LABEL { Class::Void.index() } else { label }
+}
+
 impl Class {
     /// Number of classes, K in the paper.
     pub const COUNT: usize = 10;
@@ -148,5 +160,32 @@ mod tests {
         for class in Class::ALL {
             assert_eq!(Class::from_rellis_id(class.default_rellis_id()), Some(class));
         }
+    }
+
+    /// The sky is `void` where there is no surface: void at depth 0 (and below) becomes the
+    /// sky, void on a surface stays void, the other classes stay what they are whatever the
+    /// depth; without a depth image nothing changes. The ten classes take the sky back as void.
+    #[test]
+    fn the_sky_is_the_void_without_a_surface() {
+        use crate::sensor::camera::render::CameraFrame;
+        let (void, grass) = (Class::Void.index(), Class::Grass.index());
+        let mut frame = CameraFrame {
+            width: 5,
+            height: 1,
+            rgb: vec![0; 15],
+            label: vec![void, void, grass, void, UNKNOWN_LABEL],
+            depth_m: vec![0.0, 4.0, 0.0, -1.0, 0.0],
+        };
+        assert_eq!(
+            frame.label_with_sky(),
+            [SKY_LABEL, void, grass, SKY_LABEL, UNKNOWN_LABEL]
+        );
+        assert_eq!(
+            frame.label_with_sky().into_iter().map(sky_as_void).collect::<Vec<_>>(),
+            frame.label
+        );
+        frame.depth_m.clear();
+        assert_eq!(frame.label_with_sky(), frame.label);
+        assert_eq!(Class::from_index(SKY_LABEL), None, "the sky is none of the ten");
     }
 }

@@ -29,7 +29,7 @@ pub mod simulate;
 pub mod world;
 
 pub use bev::BevGrid;
-pub use class::{Class, UNKNOWN_LABEL};
+pub use class::{Class, SKY_LABEL, UNKNOWN_LABEL, sky_as_void};
 pub use frame::{BevTruth, Frame};
 pub use grid::GridSpec;
 pub use scenario::{Scenario, ScenarioError, ScenarioSpec};

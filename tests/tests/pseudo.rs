@@ -3,7 +3,7 @@
 use parry3d::math::{Pose, Vector};
 use sim::drive::routes;
 use sim::simulate::Simulator;
-use sim::{BevGrid, Class, Frame, Scenario, UNKNOWN_LABEL, World};
+use sim::{BevGrid, Class, Frame, SKY_LABEL, Scenario, UNKNOWN_LABEL, World};
 use ufo::Segmenter;
 use ufo::pseudo::aggregate::{
     LabelledPoints, PseudoConfig, SweepMotion, aggregate, aggregate_all, aggregate_naive, label_points,
@@ -201,6 +201,66 @@ fn deskewed_returns_aggregate_closer_to_the_world_truth() {
     let (skewed, deskewed) = (accuracy(false), accuracy(true));
     eprintln!("exact aggregated vs world: {skewed:.4} at the scans' start poses, {deskewed:.4} deskewed");
     assert!(deskewed > skewed + 0.005, "{deskewed} vs {skewed}");
+}
+
+/// A return is a surface: where the exact label image has the sky (void without depth), its
+/// vote is the camera's edge, not the world's. Dropped, the pseudo-labels call far fewer cells
+/// void where the world is not (on the default scenario's `eval_00` 757 against 6,035 cells,
+/// void IoU 34.5 against 7.7); let vote `void` (the paper's reading), every return that
+/// projects into the image votes, sky or not.
+#[test]
+fn returns_on_the_sky_cast_no_vote() {
+    let frames = frames(24);
+    let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
+    let void = Class::Void.index();
+    let seg = |f: &Frame| Segmenter::Exact.segment(&f.image.label_with_sky(), f.image.width, f.image.height, 0);
+    let on_sky: usize = frames
+        .iter()
+        .map(|f| {
+            label_points(f, &config(), &vec![SKY_LABEL; f.image.label.len()])
+                .class
+                .len()
+        })
+        .sum();
+    assert!(on_sky > 0, "the test needs returns in the image");
+    assert!(
+        on_sky
+            == frames
+                .iter()
+                .map(|f| label_points(f, &config(), &seg(f)).class.len())
+                .sum::<usize>()
+    );
+    let skipping = config().with_sky_skipped(true);
+    assert!(frames.iter().all(|f| {
+        label_points(f, &skipping, &vec![SKY_LABEL; f.image.label.len()])
+            .class
+            .is_empty()
+    }));
+    // Cells called void where the world truth is something else.
+    let false_void = |cfg: &PseudoConfig| {
+        let points: Vec<LabelledPoints> = frames.iter().map(|f| label_points(f, cfg, &seg(f))).collect();
+        let pseudo = aggregate_all(cfg, &points, &poses);
+        let classes = points.iter().flat_map(|p| &p.class);
+        assert!(
+            classes.clone().all(|&c| (c as usize) < Class::COUNT),
+            "votes in the ten classes"
+        );
+        pseudo
+            .iter()
+            .zip(&frames)
+            .map(|(p, f)| {
+                let truth = &f.bev_truth.as_ref().expect("truth").labels;
+                p.labels
+                    .iter()
+                    .zip(truth)
+                    .filter(|&(&l, &t)| l == void && t != void && t != UNKNOWN_LABEL)
+                    .count()
+            })
+            .sum::<usize>()
+    };
+    let (as_void, skipped) = (false_void(&config()), false_void(&skipping));
+    eprintln!("cells called void where the world is not: {as_void} with the sky's votes, {skipped} without");
+    assert!(as_void > 0 && skipped * 2 < as_void, "{skipped} vs {as_void}");
 }
 
 #[test]

@@ -40,7 +40,7 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
             cfg.height,
         ),
         label: resize_label(
-            &f.image.label,
+            &f.image.label_with_sky(),
             f.image.width as usize,
             f.image.height as usize,
             cfg.width,
@@ -65,11 +65,29 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
     assert!(last < 0.6 * first, "the loss falls: {first} -> {last}");
     let colour = ColourClassifier::fit(&training);
     let (mut net, mut base) = (ConfusionMatrix::default(), ConfusionMatrix::default());
+    // The sky as the network calls it, and where the label image has it.
+    let (mut sky, mut sky_right) = (0usize, 0usize);
     for f in &held_out {
         let (w, h) = (f.image.width as usize, f.image.height as usize);
-        net.add(&f.image.label, &segment(&model, &cfg, &f.image.rgb, w, h));
+        let labels = segment(&model, &cfg, &f.image.rgb, w, h);
+        let truth = f.image.label_with_sky();
+        sky += labels.iter().filter(|&&l| l == sim::SKY_LABEL).count();
+        sky_right += labels
+            .iter()
+            .zip(&truth)
+            .filter(|&(&l, &t)| l == sim::SKY_LABEL && t == sim::SKY_LABEL)
+            .count();
+        net.add(
+            &f.image.label,
+            &labels.into_iter().map(sim::sky_as_void).collect::<Vec<u8>>(),
+        );
         base.add(&f.image.label, &colour.segment(&f.image.rgb));
     }
+    eprintln!("sky: {sky} pixels, {sky_right} of them the sky");
+    assert!(
+        sky > 0 && sky_right as f64 > 0.9 * sky as f64,
+        "the sky is told apart: {sky_right} of {sky}"
+    );
     let (miou_net, miou_colour) = (net.mean_iou().expect("net"), base.mean_iou().expect("colour"));
     eprintln!(
         "held-out mIoU: network {miou_net:.3}, colour classifier {miou_colour:.3}; accuracy {:.3} vs {:.3}",

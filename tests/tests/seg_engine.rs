@@ -23,7 +23,7 @@ use tests::{assert_close, vec_of};
 #[test]
 fn the_segmentation_network_equals_its_reference() {
     use burn::optim::{GradientsParams, SgdConfig};
-    use ufo::nn::seg2d::SegNet;
+    use ufo::nn::seg2d::{SEG_CLASSES, SegNet};
     let device = Device::flex().autodiff();
     let mut reference = ufo::nn::seeded(&device, 3, || SegNet::new(&device));
     // A copy through its record: a clone would share the running statistics.
@@ -35,7 +35,7 @@ fn the_segmentation_network_equals_its_reference() {
         let (x, r, q) = ufo::nn::with_seeded_rng(&device, 11 + step, || {
             (
                 Tensor::<4>::random([2, 3, 52, 80], Distribution::Uniform(0.0, 1.0), &device),
-                Tensor::<4>::random([2, 10, 13, 20], Distribution::Normal(0.0, 1.0), &device),
+                Tensor::<4>::random([2, SEG_CLASSES, 13, 20], Distribution::Normal(0.0, 1.0), &device),
                 Tensor::<4>::random([2, 32, 13, 20], Distribution::Normal(0.0, 1.0), &device),
             )
         });

@@ -256,8 +256,8 @@ fn unit_class_weights() -> [f32; Class::COUNT] {
 }
 
 /// Cells per class in label images (`UNKNOWN_LABEL` and other out-of-range values skipped).
-pub fn label_counts<'a>(labels: impl IntoIterator<Item = &'a [u8]>) -> [u64; Class::COUNT] {
-    let mut counts = [0u64; Class::COUNT];
+pub fn label_counts<'a, const K: usize>(labels: impl IntoIterator<Item = &'a [u8]>) -> [u64; K] {
+    let mut counts = [0u64; K];
     for l in labels {
         for &c in l {
             if let Some(n) = counts.get_mut(c as usize) {
@@ -272,7 +272,7 @@ pub fn label_counts<'a>(labels: impl IntoIterator<Item = &'a [u8]>) -> [u64; Cla
 /// present, clamped to [0.25, 4]; absent classes get 1. Rare classes would otherwise barely
 /// move the loss, while mIoU weighs them as much as grass; weighed too much, they are
 /// predicted where they are not.
-pub fn inverse_frequency_weights(counts: &[u64; Class::COUNT], power: f32) -> [f32; Class::COUNT] {
+pub fn inverse_frequency_weights<const K: usize>(counts: &[u64; K], power: f32) -> [f32; K] {
     let mut present: Vec<u64> = counts.iter().copied().filter(|&c| c > 0).collect();
     present.sort_unstable();
     let median = present.get(present.len() / 2).copied().unwrap_or(1) as f32;
@@ -1299,7 +1299,10 @@ mod tests {
         labels.extend([1u8; 400]);
         labels.extend([2u8; 25]);
         labels.extend([UNKNOWN_LABEL; 50]);
-        assert_eq!(&label_counts([labels.as_slice()])[..3], &[100, 400, 25]);
+        assert_eq!(
+            &label_counts::<{ Class::COUNT }>([labels.as_slice()])[..3],
+            &[100, 400, 25]
+        );
         let sample = TrainSample {
             scan: ScanInput::default(),
             uncertainty: vec![0.0; labels.len()],

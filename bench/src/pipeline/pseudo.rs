@@ -138,19 +138,40 @@ fn setting<T: serde::de::DeserializeOwned>(labels: &Path, name: &str, expected: 
     }
 }
 
+/// How the returns are read before they vote, beyond the paper's method: both on in `run`,
+/// `pseudo-label --no-deskew --sky-as-void` for the paper's reading.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reading {
+    /// Each return moved into the world at its own time ([`SweepMotion`]).
+    pub deskew: bool,
+    /// Returns the segmentation puts on the sky cast no vote ([`PseudoConfig::skip_sky`]).
+    pub skip_sky: bool,
+}
+
+impl Reading {
+    /// What `run` reads with.
+    pub const RUN: Reading = Reading {
+        deskew: true,
+        skip_sky: true,
+    };
+}
+
 pub fn run(
     input: &Path,
     out: &Path,
     segmenter: &ImageSegmenter,
     grid: Option<BevGrid>,
     crop: HeightCrop,
-    deskew: bool,
+    reading: Reading,
 ) -> Result<Vec<SequenceAudit>> {
+    let Reading { deskew, skip_sky } = reading;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     segmenter.save(out)?;
     png::write_atomic(
         &out.join("pseudo.json"),
-        &serde_json::to_string_pretty(&serde_json::json!({ "height_crop": crop, "deskew": deskew }))?,
+        &serde_json::to_string_pretty(
+            &serde_json::json!({ "height_crop": crop, "deskew": deskew, "skip_sky": skip_sky }),
+        )?,
     )?;
     let mut results = Vec::new();
     for file in recordings(input)? {
@@ -161,7 +182,10 @@ pub fn run(
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig::paper(grid).with_crop(crop).with_deskew(deskew);
+        let cfg = PseudoConfig::paper(grid)
+            .with_crop(crop)
+            .with_deskew(deskew)
+            .with_sky_skipped(skip_sky);
         let bar = ProgressBar::new(frames.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")

@@ -160,7 +160,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
         &pseudo_dir,
     )?;
     let crop = scenario.spec.pipeline.height_crop;
-    let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop, true)?;
+    let audit = pseudo::run(source, &pseudo_dir, &seg, grid, crop, pseudo::Reading::RUN)?;
     if recordings.is_some() {
         frames = audit.iter().map(|a| a.frames).sum();
     }

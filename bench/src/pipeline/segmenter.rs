@@ -40,9 +40,13 @@ struct SegmenterFile {
 }
 
 impl ImageSegmenter {
+    /// A class index per pixel of the frame's image, or [`sim::SKY_LABEL`] for the sky (the
+    /// oracles read it off the depth image, where one was recorded).
     pub fn segment(&self, f: &sim::Frame) -> Vec<u8> {
         match self {
-            ImageSegmenter::Oracle(s) => s.segment(&f.image.label, f.image.width, f.image.height, f.index as u64),
+            ImageSegmenter::Oracle(s) => {
+                s.segment(&f.image.label_with_sky(), f.image.width, f.image.height, f.index as u64)
+            }
             ImageSegmenter::Network(model, cfg) => segment(
                 model,
                 cfg,
@@ -58,7 +62,10 @@ impl ImageSegmenter {
     pub fn features(&self, f: &sim::Frame) -> FeatureMap {
         let (w, h) = (f.image.width as usize, f.image.height as usize);
         match self {
-            ImageSegmenter::Oracle(_) => one_hot_features(&self.segment(f), w, h, 80, 50),
+            ImageSegmenter::Oracle(s) => {
+                let label = s.segment(&f.image.label, f.image.width, f.image.height, f.index as u64);
+                one_hot_features(&label, w, h, 80, 50)
+            }
             ImageSegmenter::Network(model, cfg) => image_features(model, cfg, &f.image.rgb, w, h),
         }
     }
@@ -126,7 +133,15 @@ impl ImageSegmenter {
                         SegNet::new(&burn::prelude::Device::flex())
                     }),
                     &dir.join("segnet.safetensors"),
-                )?;
+                )
+                .with_context(|| {
+                    format!(
+                        "{}: weights of another network than this build's (those written before \
+                         the sky became its eleventh class have 10 outputs): run `ufo-bench \
+                         pseudo-label` again",
+                        dir.display()
+                    )
+                })?;
                 ImageSegmenter::Network(Box::new(model), cfg)
             }
             other => anyhow::bail!(
@@ -182,7 +197,7 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
             let (w, h) = (f.image.width as usize, f.image.height as usize);
             samples.push(SegSample {
                 rgb: resize_rgb(&f.image.rgb, w, h, cfg.width, cfg.height),
-                label: resize_label(&f.image.label, w, h, cfg.width, cfg.height),
+                label: resize_label(&f.image.label_with_sky(), w, h, cfg.width, cfg.height),
             });
         }
     }
@@ -206,15 +221,17 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     let held_out = |r: &Recording| !is_train(r) && r.split() != Some(Split::Validation);
     for file in files.iter().filter(|p| held_out(p)) {
         for f in file.read()?.iter().step_by(5) {
+            let labels = segment(
+                &model,
+                &cfg,
+                &f.image.rgb,
+                f.image.width as usize,
+                f.image.height as usize,
+            );
+            // Scored in the ten classes: the sky is `void` there.
             net.add(
                 &f.image.label,
-                &segment(
-                    &model,
-                    &cfg,
-                    &f.image.rgb,
-                    f.image.width as usize,
-                    f.image.height as usize,
-                ),
+                &labels.into_iter().map(sim::sky_as_void).collect::<Vec<u8>>(),
             );
             base.add(&f.image.label, &colour.segment(&f.image.rgb));
         }

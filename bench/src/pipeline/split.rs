@@ -190,7 +190,7 @@ mod tests {
             &seg,
             None,
             scenario.spec.pipeline.height_crop,
-            true,
+            crate::pipeline::pseudo::Reading::RUN,
         )
         .expect("pseudo-labels");
         let (_, train, validation) = load_training(&dir, &dir.join("pseudo"), &seg, 1).expect("load");

@@ -24,7 +24,7 @@ use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
-use sim::{Class, UNKNOWN_LABEL};
+use sim::{Class, UNKNOWN_LABEL, sky_as_void};
 
 use crate::train::{Schedule, inverse_frequency_weights, label_counts};
 
@@ -48,6 +48,11 @@ pub struct SegNet {
 /// Channels of the penultimate feature map.
 pub const FEATURE_CHANNELS: usize = 32;
 
+/// Classes the network tells apart: the ten and the sky ([`sim::SKY_LABEL`], trained on the label
+/// image's `void` where its depth image has no surface), as a segmenter trained on RELLIS-3D's
+/// ontology tells its `sky` from its `void`.
+pub const SEG_CLASSES: usize = Class::COUNT + 1;
+
 fn resize(x: Tensor<4>, hw: [usize; 2]) -> Tensor<4> {
     interpolate(
         x,
@@ -70,7 +75,7 @@ impl SegNet {
             fuse: ConvBnRelu::new(96, 64, 1, 1, 1, device),
             dec1: ConvBnRelu::new(64 + 32, 32, 3, 1, 1, device),
             dec2: ConvBnRelu::new(32 + 16, FEATURE_CHANNELS, 3, 1, 1, device),
-            head: Conv2dConfig::new([FEATURE_CHANNELS, Class::COUNT], [1, 1]).init(device),
+            head: Conv2dConfig::new([FEATURE_CHANNELS, SEG_CLASSES], [1, 1]).init(device),
         }
     }
 
@@ -113,7 +118,7 @@ impl SegNet {
 pub struct SegSample {
     /// RGB, row-major, 3 bytes a pixel.
     pub rgb: Vec<u8>,
-    /// Class index per pixel (`UNKNOWN_LABEL` ignored).
+    /// Class index per pixel, [`sim::SKY_LABEL`] for the sky (`UNKNOWN_LABEL` ignored).
     pub label: Vec<u8>,
 }
 
@@ -231,7 +236,7 @@ fn input_tensor(samples: &[&SegSample], w: usize, h: usize, device: &Device) -> 
 /// ([`inverse_frequency_weights`]: clamped to [0.25, 4], classes absent from the training set
 /// get 1). Rare classes such as puddles and people would otherwise barely move the loss;
 /// weighed too much, they are predicted where they are not (rubble on dirt).
-pub fn class_weights(samples: &[SegSample], power: f32) -> [f32; Class::COUNT] {
+pub fn class_weights(samples: &[SegSample], power: f32) -> [f32; SEG_CLASSES] {
     inverse_frequency_weights(&label_counts(samples.iter().map(|s| s.label.as_slice())), power)
 }
 
@@ -259,7 +264,7 @@ pub fn train(samples: &[SegSample], cfg: &SegTrainConfig) -> (SegNet, Vec<f32>) 
     let device = Device::flex().autodiff();
     let mut model = crate::nn::seeded(&device, cfg.seed, || SegNet::new(&device));
     let mut optim = AdamConfig::new().init();
-    let (w, h, k) = (cfg.width, cfg.height, Class::COUNT);
+    let (w, h, k) = (cfg.width, cfg.height, SEG_CLASSES);
     let weights = class_weights(samples, cfg.class_weight_power);
     let (lw, lh) = (w / 2, h / 2);
     let mut losses = Vec::new();
@@ -352,7 +357,8 @@ fn labels_at(logits: Tensor<4>, width: usize, height: usize) -> Vec<u8> {
     out
 }
 
-/// Segments one image (any size): resized to the network's input, labels back at full size.
+/// Segments one image (any size): resized to the network's input, labels back at full size
+/// (a class index, or [`sim::SKY_LABEL`]).
 pub fn segment(model: &SegNet, cfg: &SegTrainConfig, rgb: &[u8], width: usize, height: usize) -> Vec<u8> {
     let device = Device::flex();
     let sample = SegSample {
@@ -429,7 +435,7 @@ impl ColourClassifier {
     pub fn fit(samples: &[SegSample]) -> ColourClassifier {
         let mut counts = vec![[0u32; Class::COUNT]; 4096];
         for s in samples {
-            for (i, &l) in s.label.iter().enumerate() {
+            for (i, l) in s.label.iter().map(|&l| sky_as_void(l)).enumerate() {
                 if (l as usize) < Class::COUNT {
                     counts[Self::bin(&s.rgb[i * 3..i * 3 + 3])][l as usize] += 1;
                 }

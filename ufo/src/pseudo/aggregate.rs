@@ -14,7 +14,7 @@
 
 use parry3d::math::{Mat3, Pose, Vector};
 use rayon::prelude::*;
-use sim::{BevGrid, Class, Frame, UNKNOWN_LABEL};
+use sim::{BevGrid, Class, Frame, SKY_LABEL, UNKNOWN_LABEL, sky_as_void};
 
 use crate::crop::{GroundBuilder, HeightCrop};
 
@@ -46,6 +46,10 @@ pub struct PseudoConfig {
     /// the paper's: off (each scan at its start's pose). Read by the callers of
     /// [`label_points_deskewed`], which are given the motion.
     pub deskew: bool,
+    /// Returns that the segmentation puts on the sky ([`SKY_LABEL`]) cast no vote: a return
+    /// is a surface, so such a label is the segmentation's error or the camera's edge. The
+    /// paper's: off (they vote `void`, the sky's class in the ten).
+    pub skip_sky: bool,
 }
 
 impl PseudoConfig {
@@ -62,12 +66,18 @@ impl PseudoConfig {
             crop: HeightCrop::Fixed,
             visibility_tolerance: None,
             deskew: false,
+            skip_sky: false,
         }
     }
 
     /// The same with each return moved into the world at its own time ([`SweepMotion`]).
     pub fn with_deskew(self, deskew: bool) -> PseudoConfig {
         PseudoConfig { deskew, ..self }
+    }
+
+    /// The same with the sky's votes dropped or not ([`PseudoConfig::skip_sky`]).
+    pub fn with_sky_skipped(self, skip_sky: bool) -> PseudoConfig {
+        PseudoConfig { skip_sky, ..self }
     }
 
     /// The same with heights measured by `crop`.
@@ -187,10 +197,11 @@ fn project(
         {
             continue;
         }
-        let class = label_of(k, pixel);
-        if class == UNKNOWN_LABEL {
-            continue;
-        }
+        let class = match label_of(k, pixel) {
+            UNKNOWN_LABEL => continue,
+            SKY_LABEL if cfg.skip_sky => continue,
+            c => sky_as_void(c),
+        };
         out.world.push(match motion {
             Some(m) => m.pose_at(p.time_offset_s) * p.position(),
             None => frame.slam_world_from_lidar * p.position(),

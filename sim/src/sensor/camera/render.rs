@@ -60,6 +60,23 @@ pub struct CameraFrame {
     pub depth_m: Vec<f32>,
 }
 
+impl CameraFrame {
+    /// The exact label image with the sky told apart: [`SKY_LABEL`](crate::SKY_LABEL) where
+    /// it is `void` and the depth image has no surface; the label image as it is when no
+    /// depth was recorded (a dataset's frames: their sky is already merged into `void`).
+    pub fn label_with_sky(&self) -> Vec<u8> {
+        if self.depth_m.len() != self.label.len() {
+            return self.label.clone();
+        }
+        let void = crate::Class::Void.index();
+        self.label
+            .iter()
+            .zip(&self.depth_m)
+            .map(|(&l, &d)| if l == void && d <= 0.0 { crate::SKY_LABEL } else { l })
+            .collect()
+    }
+}
+
 /// A renderer bound to one world and one camera model.
 pub struct CameraRenderer {
     device: wgpu::Device,
