@@ -205,7 +205,7 @@ fn deskewed_returns_aggregate_closer_to_the_world_truth() {
 
 /// A return is a surface: where the exact label image has the sky (void without depth), its
 /// vote is the camera's edge, not the world's. Dropped, the pseudo-labels call far fewer cells
-/// void where the world is not (on the default scenario's `eval_00` 757 against 6,035 cells,
+/// void where the world is not (on the default scenario's `eval_00` 238 against 5,516 cells,
 /// void IoU 34.5 against 7.7); let vote `void` (the paper's reading), every return that
 /// projects into the image votes, sky or not.
 #[test]
