@@ -49,6 +49,13 @@ pub enum Schedule {
     /// Linear warm-up from 0 over `warmup_steps`, then a cosine from the peak down to
     /// `final_fraction` of it at the last step.
     WarmupCosine { warmup_steps: usize, final_fraction: f64 },
+    /// The same cosine ending `hold_steps` before the last step, then `final_fraction` of the
+    /// peak held to the end.
+    WarmupCosineHold {
+        warmup_steps: usize,
+        final_fraction: f64,
+        hold_steps: usize,
+    },
 }
 
 impl Schedule {
@@ -59,11 +66,21 @@ impl Schedule {
             Schedule::WarmupCosine {
                 warmup_steps,
                 final_fraction,
+            } => Schedule::WarmupCosineHold {
+                warmup_steps,
+                final_fraction,
+                hold_steps: 0,
+            }
+            .rate(peak, step, total),
+            Schedule::WarmupCosineHold {
+                warmup_steps,
+                final_fraction,
+                hold_steps,
             } => {
                 if step < warmup_steps {
                     return peak * (step + 1) as f64 / warmup_steps as f64;
                 }
-                let span = total.saturating_sub(warmup_steps).max(1) as f64;
+                let span = total.saturating_sub(warmup_steps + hold_steps).max(1) as f64;
                 let p = ((step - warmup_steps) as f64 / span).min(1.0);
                 let low = peak * final_fraction;
                 low + 0.5 * (peak - low) * (1.0 + (std::f64::consts::PI * p).cos())
@@ -172,10 +189,23 @@ impl TrainConfig {
 
     /// Sized for 2 cores: batch [`FAST_BATCH`] (2), a higher peak (5e-3: on the default
     /// scenario at batch 8, 145 steps reached a validation loss of 0.94 at 1e-3, 0.77 at 2e-3,
-    /// 0.73 at 3e-3 and 0.67 at 5e-3) with 5% warm-up and a cosine to 5%,
+    /// 0.73 at 3e-3 and 0.67 at 5e-3) with 5% warm-up and a cosine to 5% over the first 70% of
+    /// the budget, held there for the last 30% (the window of the plateau test, [`plateaued`]),
     /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement of the loss
-    /// or of the mIoU once 70% of the budget is spent: where the cosine has come down to a
-    /// quarter of the peak, and where the plateau test of [`plateaued`] looks. (From half the budget, at 56% of the peak, one
+    /// or of the mIoU once 70% of the budget is spent: where the cosine has come down to its
+    /// floor, and where the plateau test of [`plateaued`] looks.
+    ///
+    /// Why the hold: a cosine that reaches its floor only at the last step anneals through the
+    /// whole window of the plateau test, and annealing alone raises the validation there, so
+    /// the test could not tell a network still learning from one merely cooling down; at a
+    /// rate held constant, a flat window says the network has stopped learning at that rate.
+    /// On the default run's pseudo-labels (2026-12-24, seed 7, `ufo-bench train --steps 1072
+    /// --stride 3`, the two networks side by side, then `ufo-bench predict` on every frame of
+    /// `eval_00`): LiDAR-only flattened with the hold (best validation mIoU 22.1, the line over
+    /// the window +1.9%, under the test's 2%) where the cosine's had not (20.6, +2.7%), and
+    /// scored 23.4 / 23.0 against 23.0 / 22.6 (pseudo / exact, observed cells); UFO stopped
+    /// early and flattened with both (at 901 and 954 steps), 30.5 / 27.4 against 31.4 / 27.9:
+    /// within a seed's spread either way. (From half the budget, at 56% of the peak, one
     /// of the default run's UFO seeds stopped at 495 of 912 steps with a validation loss of
     /// 0.909 against 0.817-0.819 for the two that went on, and counted as flattened.)
     ///
@@ -188,9 +218,10 @@ impl TrainConfig {
         let steps = steps.max(1);
         TrainConfig {
             learning_rate: 5e-3,
-            schedule: Schedule::WarmupCosine {
+            schedule: Schedule::WarmupCosineHold {
                 warmup_steps: (steps / 20).max(1),
                 final_fraction: 0.05,
+                hold_steps: steps - plateau_window_start(steps),
             },
             batch: FAST_BATCH,
             steps,
@@ -1171,6 +1202,30 @@ mod tests {
         assert!((s.rate(1.0, 60, 110) - 0.55).abs() < 1e-12, "half way down the cosine");
         assert!((s.rate(1.0, 110, 110) - 0.1).abs() < 1e-12);
         assert_eq!(Schedule::Constant.rate(3e-4, 77, 100), 3e-4);
+        let held = Schedule::WarmupCosineHold {
+            warmup_steps: 10,
+            final_fraction: 0.1,
+            hold_steps: 40,
+        };
+        assert!((held.rate(1.0, 9, 150) - 1.0).abs() < 1e-12);
+        assert!(
+            (held.rate(1.0, 60, 150) - 0.55).abs() < 1e-12,
+            "half way down the cosine"
+        );
+        for step in [110, 111, 130, 149, 150] {
+            assert!((held.rate(1.0, step, 150) - 0.1).abs() < 1e-12, "held at step {step}");
+        }
+        assert!(held.rate(1.0, 109, 150) > 0.1, "still on the cosine");
+        let fast = TrainConfig::fast(1072);
+        assert_eq!(
+            fast.schedule,
+            Schedule::WarmupCosineHold {
+                warmup_steps: 53,
+                final_fraction: 0.05,
+                hold_steps: 1072 - plateau_window_start(1072),
+            },
+            "the fast configuration holds its floor over the plateau test's window"
+        );
     }
 
     #[test]

@@ -8,7 +8,7 @@
 //! classes count more, [`class_weights`]), takes the loss at half the input resolution and
 //! follows a warm-up and cosine learning-rate schedule; logits are upsampled bilinearly to the
 //! image before the argmax. Measured on the default scenario (400 training images of 320 x 200,
-//! 600 steps; images with sun shadows, per-sequence exposure, sensor noise and materials whose
+//! 1,800 steps; images with sun shadows, per-sequence exposure, sensor noise and materials whose
 //! colours overlap): see `SegTrainConfig::lean` and the README.
 //!
 //! It runs on the training engine's ops ([`SegNet::forward`]: padded planes, the fused
@@ -141,8 +141,21 @@ pub struct SegTrainConfig {
 }
 
 impl SegTrainConfig {
-    /// The lean configuration: 320 x 200 input, 600 steps of 4 images, Adam 2e-3 with 5%
+    /// The lean configuration: 320 x 200 input, 1,800 steps of 4 images, Adam 2e-3 with 5%
     /// warm-up and a cosine to 2%, class weights (median / frequency)^0.25.
+    ///
+    /// 1,800 steps rather than 600 (2026-12-24, the default scenario's recordings, seed 42, the
+    /// 11-output network): held-out mIoU 56.5 against 54.7 (1,200: 56.4), and the pseudo-labels
+    /// it gives, against the world truth (`ufo-bench pseudo-label --seg-steps N`): the
+    /// evaluation sequence 43.4 against 41.8 mIoU, the four training sequences 43.0, 43.0, 54.4,
+    /// 52.0 against 40.8, 39.1, 41.8, 42.3 (1,200: 41.8, 41.0, 50.9, 49.9): the labels the
+    /// fusion networks learn from, on the images the network was trained on every second
+    /// frame of, as the paper's segmenter was pre-trained on its dataset's images. 212 s
+    /// against about 70 s. Tried beside it and not kept (held-out mIoU, seeds 42 / 43, 600
+    /// steps; 54.7 / 54.5 without): random exposure and white balance on the training images,
+    /// as the sequences' own (53.9 / 52.8); every training frame instead of every second (800
+    /// images, 52.0 / 54.6); a decoder stage and the logits at half the input resolution
+    /// (55.0 / 55.9, accuracy +0.7, 1.35 times the training time; at 1,200 steps 55.1).
     ///
     /// 600 steps rather than 300: on the default scenario, seed 42, held-out mIoU 55.7 against
     /// 50.4 (static 39 against 20, rubble 36 against 19, dirt 74 against 68 IoU), for twice the
@@ -161,7 +174,7 @@ impl SegTrainConfig {
         SegTrainConfig {
             width: 320,
             height: 200,
-            steps: 600,
+            steps: 1800,
             batch: 4,
             learning_rate: 2e-3,
             schedule: Schedule::WarmupCosine {
@@ -171,13 +184,15 @@ impl SegTrainConfig {
             class_weight_power: 0.25,
             seed: 42,
         }
-        .with_steps(600)
+        .with_steps(1800)
     }
 
     /// The same with `steps` steps, the warm-up kept at 5% of them.
     pub fn with_steps(self, steps: usize) -> SegTrainConfig {
         let final_fraction = match self.schedule {
-            Schedule::WarmupCosine { final_fraction, .. } => final_fraction,
+            Schedule::WarmupCosine { final_fraction, .. } | Schedule::WarmupCosineHold { final_fraction, .. } => {
+                final_fraction
+            }
             Schedule::Constant => 1.0,
         };
         SegTrainConfig {
