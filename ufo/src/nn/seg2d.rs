@@ -145,7 +145,8 @@ impl SegTrainConfig {
     /// warm-up and a cosine to 2%, class weights (median / frequency)^0.25.
     ///
     /// 1,800 steps rather than 600 (2026-12-24, the default scenario's recordings, seed 42, the
-    /// 11-output network): held-out mIoU 56.5 against 54.7 (1,200: 56.4), and the pseudo-labels
+    /// 11-output network): held-out mIoU 56.5 against 54.7 (1,200: 56.4; seed 43: 55.5 against
+    /// 54.5, 1,200: 54.2; accuracy 92.8 / 93.0 against 92.3 / 92.2), and the pseudo-labels
     /// it gives, against the world truth (`ufo-bench pseudo-label --seg-steps N`): the
     /// evaluation sequence 43.4 against 41.8 mIoU, the four training sequences 43.0, 43.0, 54.4,
     /// 52.0 against 40.8, 39.1, 41.8, 42.3 (1,200: 41.8, 41.0, 50.9, 49.9): the labels the
