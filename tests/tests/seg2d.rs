@@ -27,6 +27,7 @@ fn the_network_learns_and_is_scored_against_a_colour_classifier() {
         schedule: Schedule::WarmupCosine {
             warmup_steps: 15,
             final_fraction: 0.02,
+            hold_steps: 0,
         },
         seed: 7,
         ..SegTrainConfig::lean()

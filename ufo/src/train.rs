@@ -47,13 +47,12 @@ pub enum Schedule {
     /// The peak rate throughout (the paper gives no schedule).
     Constant,
     /// Linear warm-up from 0 over `warmup_steps`, then a cosine from the peak down to
-    /// `final_fraction` of it at the last step.
-    WarmupCosine { warmup_steps: usize, final_fraction: f64 },
-    /// The same cosine ending `hold_steps` before the last step, then `final_fraction` of the
-    /// peak held to the end.
-    WarmupCosineHold {
+    /// `final_fraction` of it `hold_steps` before the last step, held there to the end (0:
+    /// the cosine ends at the last step; absent in configurations written before it existed).
+    WarmupCosine {
         warmup_steps: usize,
         final_fraction: f64,
+        #[serde(default)]
         hold_steps: usize,
     },
 }
@@ -64,15 +63,6 @@ impl Schedule {
         match *self {
             Schedule::Constant => peak,
             Schedule::WarmupCosine {
-                warmup_steps,
-                final_fraction,
-            } => Schedule::WarmupCosineHold {
-                warmup_steps,
-                final_fraction,
-                hold_steps: 0,
-            }
-            .rate(peak, step, total),
-            Schedule::WarmupCosineHold {
                 warmup_steps,
                 final_fraction,
                 hold_steps,
@@ -218,7 +208,7 @@ impl TrainConfig {
         let steps = steps.max(1);
         TrainConfig {
             learning_rate: 5e-3,
-            schedule: Schedule::WarmupCosineHold {
+            schedule: Schedule::WarmupCosine {
                 warmup_steps: (steps / 20).max(1),
                 final_fraction: 0.05,
                 hold_steps: steps - plateau_window_start(steps),
@@ -1195,6 +1185,7 @@ mod tests {
         let s = Schedule::WarmupCosine {
             warmup_steps: 10,
             final_fraction: 0.1,
+            hold_steps: 0,
         };
         assert!((s.rate(1.0, 0, 110) - 0.1).abs() < 1e-12);
         assert!((s.rate(1.0, 9, 110) - 1.0).abs() < 1e-12);
@@ -1202,7 +1193,7 @@ mod tests {
         assert!((s.rate(1.0, 60, 110) - 0.55).abs() < 1e-12, "half way down the cosine");
         assert!((s.rate(1.0, 110, 110) - 0.1).abs() < 1e-12);
         assert_eq!(Schedule::Constant.rate(3e-4, 77, 100), 3e-4);
-        let held = Schedule::WarmupCosineHold {
+        let held = Schedule::WarmupCosine {
             warmup_steps: 10,
             final_fraction: 0.1,
             hold_steps: 40,
@@ -1219,7 +1210,7 @@ mod tests {
         let fast = TrainConfig::fast(1072);
         assert_eq!(
             fast.schedule,
-            Schedule::WarmupCosineHold {
+            Schedule::WarmupCosine {
                 warmup_steps: 53,
                 final_fraction: 0.05,
                 hold_steps: 1072 - plateau_window_start(1072),

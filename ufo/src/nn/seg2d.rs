@@ -175,25 +175,25 @@ impl SegTrainConfig {
         SegTrainConfig {
             width: 320,
             height: 200,
-            steps: 1800,
+            steps: 0,
             batch: 4,
             learning_rate: 2e-3,
             schedule: Schedule::WarmupCosine {
-                warmup_steps: 30,
+                warmup_steps: 0,
                 final_fraction: 0.02,
+                hold_steps: 0,
             },
             class_weight_power: 0.25,
             seed: 42,
         }
+        // The steps and the warm-up set here, once.
         .with_steps(1800)
     }
 
     /// The same with `steps` steps, the warm-up kept at 5% of them.
     pub fn with_steps(self, steps: usize) -> SegTrainConfig {
         let final_fraction = match self.schedule {
-            Schedule::WarmupCosine { final_fraction, .. } | Schedule::WarmupCosineHold { final_fraction, .. } => {
-                final_fraction
-            }
+            Schedule::WarmupCosine { final_fraction, .. } => final_fraction,
             Schedule::Constant => 1.0,
         };
         SegTrainConfig {
@@ -201,6 +201,7 @@ impl SegTrainConfig {
             schedule: Schedule::WarmupCosine {
                 warmup_steps: (steps / 20).max(1),
                 final_fraction,
+                hold_steps: 0,
             },
             ..self
         }
