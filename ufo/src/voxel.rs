@@ -83,7 +83,9 @@ pub struct ScanInput {
 
 impl ScanInput {
     /// Eq. 1 for every return of the frame: project into the image and look up the feature
-    /// map's pixel (the map may be smaller than the image).
+    /// map's pixel (the map may be smaller than the image). The nearest pixel: sampled
+    /// bilinearly instead, as the segmentation network's logits are for its labels, UFO scored
+    /// the same (seed 7: 30.7 / 27.0 against 30.5 / 27.4; README, "Results").
     pub fn from_frame(frame: &Frame, features: FeatureMap) -> ScanInput {
         ScanInput::from_frame_deskewed(frame, None, features)
     }
@@ -124,7 +126,10 @@ pub struct Augment {
 
 impl Augment {
     /// The paper's ranges: flip with probability 1/2, translation +-5 m in x and y, rotation
-    /// +-pi/4, drawn from a seeded stream.
+    /// +-pi/4, drawn from a seeded stream. On the default scenario they are worth 4 points on
+    /// the unseen world (UFO seed 7, 2026-12-24: 30.5 / 27.4 pseudo / exact observed mIoU, 25.8
+    /// / 23.4 without); tried beside them and not kept: a random scale of 0.9-1.1 (29.6 / 26.9)
+    /// and the image features of 30% of the voxels dropped (29.8 / 27.2).
     pub fn random(seed: u64) -> Augment {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         Augment {

@@ -28,10 +28,10 @@ use crate::sensor::lidar::model::{LidarPoint, Scan};
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    #[error("{file}: {source}")]
-    Io { file: String, source: std::io::Error },
-    #[error("{file}: not a valid MCAP recording: {source}")]
-    Mcap { file: String, source: mcap::McapError },
+    #[error("{file}: {error}")]
+    Io { file: String, error: std::io::Error },
+    #[error("{file}: not a valid MCAP recording: {error}")]
+    Mcap { file: String, error: mcap::McapError },
     #[error("{file}: message {topic} at {log_time_ns} ns does not decode: {message}")]
     Decode {
         file: String,
@@ -202,7 +202,7 @@ impl Recorder {
         let tmp = crate::fs::temporary_path(path);
         let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io {
             file: tmp.display().to_string(),
-            source,
+            error: source,
         })?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -210,7 +210,7 @@ impl Recorder {
             .profile("")
             .library("ufo-bench")
             .create(std::io::BufWriter::new(f))
-            .map_err(|source| RecordError::Mcap { file, source })?;
+            .map_err(|source| RecordError::Mcap { file, error: source })?;
         Ok(Recorder {
             path: path.to_path_buf(),
             tmp,
@@ -230,7 +230,7 @@ impl Recorder {
     fn add_channel<M: Encode>(&mut self, topic: &str) -> Result<u16, RecordError> {
         let mcap_error = |source| RecordError::Mcap {
             file: self.path.display().to_string(),
-            source,
+            error: source,
         };
         let schema = M::get_schema().expect("foxglove's messages have schemas");
         let sid = self
@@ -284,7 +284,7 @@ impl Recorder {
             .write_to_known_channel(&header, &buf)
             .map_err(|source| RecordError::Mcap {
                 file: self.path.display().to_string(),
-                source,
+                error: source,
             })
     }
 
@@ -407,10 +407,10 @@ impl Recorder {
         let file = self.path.display().to_string();
         self.writer.finish().map_err(|source| RecordError::Mcap {
             file: file.clone(),
-            source,
+            error: source,
         })?;
         drop(self.writer);
-        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io { file, source })
+        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io { file, error: source })
     }
 }
 
@@ -429,7 +429,7 @@ pub fn read(path: &Path) -> Result<Vec<Frame>, RecordError> {
     let file = path.display().to_string();
     let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
         file: file.clone(),
-        source,
+        error: source,
     })?;
     read_bytes(&bytes, &file)
 }
@@ -438,7 +438,7 @@ pub fn read(path: &Path) -> Result<Vec<Frame>, RecordError> {
 pub fn read_bytes(bytes: &[u8], file: &str) -> Result<Vec<Frame>, RecordError> {
     let mcap_err = |source| RecordError::Mcap {
         file: file.into(),
-        source,
+        error: source,
     };
     let content = |message: String| RecordError::Content {
         file: file.into(),

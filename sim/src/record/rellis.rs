@@ -51,7 +51,7 @@ pub fn is_sequence(dir: &Path) -> bool {
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
     move |source| RecordError::Io {
         file: path.display().to_string(),
-        source,
+        error: source,
     }
 }
 

@@ -15,12 +15,8 @@ pub const CI_SCENARIO_TOML: &str = include_str!("../../../scenarios/ci.toml");
 /// Why a scenario could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("cannot read scenario file {file}: {source}")]
-    Read {
-        file: String,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error("cannot read scenario file {file}: {error}")]
+    Read { file: String, error: std::io::Error },
     #[error("{file}: field `{field}`: {message}")]
     Parse {
         file: String,
@@ -59,7 +55,7 @@ impl Scenario {
         let file = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
             file: file.clone(),
-            source,
+            error: source,
         })?;
         let stem = path
             .file_stem()

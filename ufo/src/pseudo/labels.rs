@@ -10,13 +10,15 @@ use sim::BevGrid;
 
 use crate::pseudo::aggregate::PseudoLabels;
 
-/// Errors reading a pseudo-label file, naming the file.
+/// Errors reading a pseudo-label file, naming the file. The I/O error's text is part of the
+/// message and not also its `source()`: an error chain printed whole (`{:#}`, as `ufo-bench`
+/// does) would say it twice.
 #[derive(Debug, thiserror::Error)]
 pub enum LabelsError {
     #[error("{path}: {message}")]
     Invalid { path: PathBuf, message: String },
-    #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: {error}")]
+    Io { path: PathBuf, error: std::io::Error },
 }
 
 /// Encodes the pseudo-labels of a sequence.
@@ -73,7 +75,7 @@ pub fn encode_classes(grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Ve
 pub fn save_classes(path: &Path, grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Result<(), LabelsError> {
     sim::fs::write_atomic(path, &encode_classes(grid, frames, classes)).map_err(|source| LabelsError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })
 }
 
@@ -81,7 +83,7 @@ pub fn save_classes(path: &Path, grid: &BevGrid, frames: &[u32], classes: &[Vec<
 pub fn save(path: &Path, grid: &BevGrid, frames: &[PseudoLabels]) -> Result<(), LabelsError> {
     sim::fs::write_atomic(path, &encode(grid, frames)).map_err(|source| LabelsError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })
 }
 
@@ -89,7 +91,7 @@ pub fn save(path: &Path, grid: &BevGrid, frames: &[PseudoLabels]) -> Result<(), 
 pub fn load(path: &Path) -> Result<(BevGrid, Vec<PseudoLabels>), LabelsError> {
     let bytes = std::fs::read(path).map_err(|source| LabelsError::Io {
         path: path.to_path_buf(),
-        source,
+        error: source,
     })?;
     let bad = |message: String| LabelsError::Invalid {
         path: path.to_path_buf(),
@@ -146,4 +148,24 @@ pub fn load(path: &Path) -> Result<(BevGrid, Vec<PseudoLabels>), LabelsError> {
         })
         .collect();
     Ok((grid, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_file_is_named_and_its_cause_said_once() {
+        let path = std::env::temp_dir().join("ufo-no-such-labels.safetensors");
+        let e = load(&path).expect_err("no file");
+        // The chain as `{:#}` prints it: each error's message, then its source's.
+        let mut chain = e.to_string();
+        let mut next = std::error::Error::source(&e);
+        while let Some(s) = next {
+            chain = format!("{chain}: {s}");
+            next = s.source();
+        }
+        assert!(chain.contains("ufo-no-such-labels.safetensors"), "{chain}");
+        assert_eq!(chain.matches("os error").count(), 1, "{chain}");
+    }
 }
