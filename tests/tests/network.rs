@@ -438,6 +438,26 @@ fn training_resumes_after_a_kill() {
         before,
         "not overwritten"
     );
+    // A state another version wrote (here a schedule this one does not know, as a schedule
+    // renamed between versions leaves it) is said to be one, with what to do, and kept.
+    let state = String::from_utf8(before.clone()).expect("json");
+    assert!(state.contains("\"schedule\":\"constant\""), "{state}");
+    let other_version = state.replace("\"schedule\":\"constant\"", "\"schedule\":\"steady\"");
+    std::fs::write(dir.join("state.json"), &other_version).expect("write");
+    let err = train(&net, &cfg, &samples, &[], Some(&dir), None, &mut |_| {}).expect_err("another version");
+    assert!(matches!(err, ufo::train::TrainError::OtherVersion { .. }), "{err:?}");
+    let message = err.to_string();
+    assert!(
+        message.contains("state.json")
+            && message.contains("unknown variant `steady`")
+            && message.contains("remove its folder"),
+        "{message}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("state.json")).expect("state"),
+        other_version,
+        "not overwritten"
+    );
     // Weights of another variant do not load into this one.
     let weights = dir.join("model.safetensors");
     let ufo = built(&ci_net(Variant::Ufo));

@@ -324,6 +324,11 @@ pub enum TrainError {
          folder to start over, or train into another folder"
     )]
     DataChanged { path: PathBuf, was: u64, now: u64 },
+    #[error(
+        "{path}: not a checkpoint this version reads ({message}): written by another version; \
+         remove its folder to start over, or train into another folder"
+    )]
+    OtherVersion { path: PathBuf, message: String },
 }
 
 /// A fingerprint of the training and validation frames (points, pixels, image features,
@@ -930,7 +935,9 @@ pub fn train(
         })?;
         let state_path = dir.join("state.json");
         if let Ok(text) = std::fs::read_to_string(&state_path) {
-            let state: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::Checkpoint {
+            // The state is written atomically: one that does not parse was written by another
+            // version (a schedule renamed, a field added without a default), not cut short.
+            let state: CheckpointState = serde_json::from_str(&text).map_err(|e| TrainError::OtherVersion {
                 path: state_path.clone(),
                 message: e.to_string(),
             })?;

@@ -172,7 +172,7 @@ pub fn train_and_predict(
             Err(e) if is_stale_checkpoint(&e) => {
                 let checkpoint = dir.join("checkpoint");
                 crate::progress::line(&format!(
-                    "{}: a checkpoint of another configuration or of other frames, left by an earlier run: starting over",
+                    "{}: a checkpoint of another configuration, of other frames or of another version, left by an earlier run: starting over",
                     checkpoint.display()
                 ));
                 std::fs::remove_dir_all(&checkpoint).with_context(|| format!("removing {}", checkpoint.display()))?;
@@ -223,12 +223,13 @@ fn method_result(method: String, variant: Variant, weighted: bool, runs: Vec<See
     }
 }
 
-/// A training refused because its checkpoint was written with another configuration or on
-/// other frames.
+/// A training refused because its checkpoint was written with another configuration, on
+/// other frames or by another version.
 fn is_stale_checkpoint(e: &anyhow::Error) -> bool {
+    use ufo::train::TrainError;
     matches!(
-        e.downcast_ref::<ufo::train::TrainError>(),
-        Some(ufo::train::TrainError::ConfigChanged { .. } | ufo::train::TrainError::DataChanged { .. })
+        e.downcast_ref::<TrainError>(),
+        Some(TrainError::ConfigChanged { .. } | TrainError::DataChanged { .. } | TrainError::OtherVersion { .. })
     )
 }
 

@@ -200,9 +200,9 @@ impl Recorder {
     pub fn results(path: &Path) -> Result<Recorder, RecordError> {
         let file = path.display().to_string();
         let tmp = crate::fs::temporary_path(path);
-        let f = std::fs::File::create(&tmp).map_err(|source| RecordError::Io {
+        let f = std::fs::File::create(&tmp).map_err(|error| RecordError::Io {
             file: tmp.display().to_string(),
-            error: source,
+            error,
         })?;
         let writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -210,7 +210,7 @@ impl Recorder {
             .profile("")
             .library("ufo-bench")
             .create(std::io::BufWriter::new(f))
-            .map_err(|source| RecordError::Mcap { file, error: source })?;
+            .map_err(|error| RecordError::Mcap { file, error })?;
         Ok(Recorder {
             path: path.to_path_buf(),
             tmp,
@@ -228,9 +228,9 @@ impl Recorder {
     /// Adds the channel of `topic` with the schema of `M` (the writer reuses a schema added
     /// before).
     fn add_channel<M: Encode>(&mut self, topic: &str) -> Result<u16, RecordError> {
-        let mcap_error = |source| RecordError::Mcap {
+        let mcap_error = |error| RecordError::Mcap {
             file: self.path.display().to_string(),
-            error: source,
+            error,
         };
         let schema = M::get_schema().expect("foxglove's messages have schemas");
         let sid = self
@@ -282,9 +282,9 @@ impl Recorder {
         self.sequence += 1;
         self.writer
             .write_to_known_channel(&header, &buf)
-            .map_err(|source| RecordError::Mcap {
+            .map_err(|error| RecordError::Mcap {
                 file: self.path.display().to_string(),
-                error: source,
+                error,
             })
     }
 
@@ -405,12 +405,12 @@ impl Recorder {
     /// Finishes the file and renames it into place.
     pub fn finish(mut self) -> Result<(), RecordError> {
         let file = self.path.display().to_string();
-        self.writer.finish().map_err(|source| RecordError::Mcap {
+        self.writer.finish().map_err(|error| RecordError::Mcap {
             file: file.clone(),
-            error: source,
+            error,
         })?;
         drop(self.writer);
-        std::fs::rename(&self.tmp, &self.path).map_err(|source| RecordError::Io { file, error: source })
+        std::fs::rename(&self.tmp, &self.path).map_err(|error| RecordError::Io { file, error })
     }
 }
 
@@ -427,18 +427,18 @@ fn decode<M: Decode>(file: &str, m: &mcap::Message) -> Result<M, RecordError> {
 /// an error naming the file.
 pub fn read(path: &Path) -> Result<Vec<Frame>, RecordError> {
     let file = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| RecordError::Io {
+    let bytes = std::fs::read(path).map_err(|error| RecordError::Io {
         file: file.clone(),
-        error: source,
+        error,
     })?;
     read_bytes(&bytes, &file)
 }
 
 /// As [`read`], from bytes already in memory; `file` names them in errors.
 pub fn read_bytes(bytes: &[u8], file: &str) -> Result<Vec<Frame>, RecordError> {
-    let mcap_err = |source| RecordError::Mcap {
+    let mcap_err = |error| RecordError::Mcap {
         file: file.into(),
-        error: source,
+        error,
     };
     let content = |message: String| RecordError::Content {
         file: file.into(),

@@ -49,9 +49,9 @@ pub fn is_sequence(dir: &Path) -> bool {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RecordError + '_ {
-    move |source| RecordError::Io {
+    move |error| RecordError::Io {
         file: path.display().to_string(),
-        error: source,
+        error,
     }
 }
 

@@ -73,25 +73,25 @@ pub fn encode_classes(grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Ve
 
 /// Writes the class maps of [`encode_classes`] atomically.
 pub fn save_classes(path: &Path, grid: &BevGrid, frames: &[u32], classes: &[Vec<u8>]) -> Result<(), LabelsError> {
-    sim::fs::write_atomic(path, &encode_classes(grid, frames, classes)).map_err(|source| LabelsError::Io {
+    sim::fs::write_atomic(path, &encode_classes(grid, frames, classes)).map_err(|error| LabelsError::Io {
         path: path.to_path_buf(),
-        error: source,
+        error,
     })
 }
 
 /// Writes the file atomically.
 pub fn save(path: &Path, grid: &BevGrid, frames: &[PseudoLabels]) -> Result<(), LabelsError> {
-    sim::fs::write_atomic(path, &encode(grid, frames)).map_err(|source| LabelsError::Io {
+    sim::fs::write_atomic(path, &encode(grid, frames)).map_err(|error| LabelsError::Io {
         path: path.to_path_buf(),
-        error: source,
+        error,
     })
 }
 
 /// Reads a file written by [`save`].
 pub fn load(path: &Path) -> Result<(BevGrid, Vec<PseudoLabels>), LabelsError> {
-    let bytes = std::fs::read(path).map_err(|source| LabelsError::Io {
+    let bytes = std::fs::read(path).map_err(|error| LabelsError::Io {
         path: path.to_path_buf(),
-        error: source,
+        error,
     })?;
     let bad = |message: String| LabelsError::Invalid {
         path: path.to_path_buf(),
