@@ -578,6 +578,65 @@ fn validation_keeps_the_best_weights_and_stops_on_a_plateau() {
 }
 
 #[test]
+fn the_average_of_the_weights_is_validated_kept_and_resumed() {
+    use ufo::train::validate;
+    let net = ci_net(Variant::LidarOnly);
+    let samples: Vec<TrainSample> = (0..4).map(|f| synthetic_sample(&net, f)).collect();
+    let held_out: Vec<TrainSample> = (4..6).map(|f| synthetic_sample(&net, f)).collect();
+    let cfg = |average: Option<f32>| TrainConfig {
+        validate_every: 2,
+        checkpoint_every: 2,
+        weight_average: average,
+        ..TrainConfig::tiny(8)
+    };
+    let run = |cfg: &TrainConfig| train(&net, cfg, &samples, &held_out, None, None, &mut |_| {}).expect("train");
+    let (_, plain) = run(&cfg(None));
+    // Decay 0: the average is the step's weights, and the run the plain one.
+    let (_, zero) = run(&cfg(Some(0.0)));
+    assert_eq!(zero.validation, plain.validation);
+    assert_eq!(zero.losses, plain.losses);
+    // Decay 0.9: the same steps (the average does not train), other validations; the network
+    // returned is the kept average, whose validation is the recorded one.
+    let averaged = cfg(Some(0.9));
+    let (model, report) = run(&averaged);
+    assert_eq!(report.losses, plain.losses, "the steps themselves are unchanged");
+    assert_ne!(report.validation, plain.validation, "the average is what is validated");
+    let kept = report
+        .validation
+        .iter()
+        .find(|v| Some(v.step) == report.best_step)
+        .expect("kept validation");
+    let (loss, _) = validate(&model, &net, &averaged, &held_out);
+    assert!(
+        (loss - kept.loss).abs() < 1e-4 * kept.loss.max(1.0),
+        "{loss} vs {}",
+        kept.loss
+    );
+    // Killed after 3 steps (the checkpoint of step 2 holds the average) and resumed: the
+    // uninterrupted run, bit for bit.
+    let dir = std::env::temp_dir().join(format!("ufo-average-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    train(&net, &averaged, &samples, &held_out, Some(&dir), Some(3), &mut |_| {}).expect("first");
+    assert!(dir.join("average.safetensors").exists());
+    let (resumed_model, resumed) =
+        train(&net, &averaged, &samples, &held_out, Some(&dir), None, &mut |_| {}).expect("resumed");
+    assert_eq!(resumed.resumed_from, 2);
+    assert_eq!(
+        resumed.validation, report.validation,
+        "resumed vs uninterrupted validations"
+    );
+    let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
+    save_weights(&model, &a).expect("save");
+    save_weights(&resumed_model, &b).expect("save");
+    assert_eq!(
+        std::fs::read(&a).expect("a"),
+        std::fs::read(&b).expect("b"),
+        "the same weights kept"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn training_and_its_validations_are_the_same_run_after_run() {
     // burn's running statistics keep one value per updating thread and average them: a
     // training step that ran on whichever pool worker picked it up (as it once did, inside

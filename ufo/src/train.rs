@@ -1,14 +1,16 @@
 //! Training of the fusion network (section III-C): Eq. 5, the uncertainty-weighted
 //! cross-entropy, weight 1 / (1 + u / tau) per cell with unknown cells ignored; Adam; the
 //! paper's augmentations; a learning-rate schedule; a validation loss on held-out frames with
-//! early stopping and the best weights kept; safetensors checkpoints written atomically, and
-//! resumption from the last one.
+//! early stopping and the best weights kept (in [`TrainConfig::fast`], of an exponential moving
+//! average of the weights: [`TrainConfig::weight_average`]); safetensors checkpoints written
+//! atomically, and resumption from the last one.
 //!
 //! The data stream is a function of (seed, step): the shuffle of each epoch and the
 //! augmentation of each sample are drawn from them, so a resumed run sees the same batches as
 //! an uninterrupted one. A checkpoint holds the weights, BatchNorm's statistics, Adam's
-//! moments (`optimizer.bpk`, keyed by parameter id: the ids travel in `state.json`) and the
-//! step, so a resumed run continues bit for bit as the uninterrupted one would.
+//! moments (`optimizer.bpk`, keyed by parameter id: the ids travel in `state.json`), the
+//! average of the weights (`average.safetensors`) and the step, so a resumed run continues bit
+//! for bit as the uninterrupted one would.
 
 use std::path::{Path, PathBuf};
 
@@ -99,6 +101,20 @@ pub const FAST_CLASS_WEIGHTS: f32 = 0.5;
 /// 35.3-35.6. The batches are the last steps' own, so more of them cost nothing.
 pub const FAST_PRECISE_BN_BATCHES: usize = 16;
 
+/// The decay of [`TrainConfig::fast`]'s average of the weights (a horizon of about 100 steps).
+///
+/// Measured on the four-world cell of `sweeps/worlds.toml` (2026-12-24, a 2 vCPU AMD EPYC with
+/// AVX-512, `ufo-bench train ... --steps 2144 --stride 3`, the same training steps bit for bit
+/// with and without it): from one validation to the next in the second half of the run, the
+/// validation mIoU moved by 4.5% (std of the changes, relative to its level) for LiDAR-only seed
+/// 1007 and 2.3% for UFO seed 7 on the weights of the step, 2.4% and 0.8% on their average; the
+/// loss by 3.7% and 2.3% against 1.6% and 1.1%. That noise is the weights' own from step to
+/// step: the same validations on 100 frames instead of 40 moved by 4.0% and 1.8%, and with
+/// BatchNorm's statistics from 64 batches instead of 16 by 4.2% and 2.2%. The plateau test
+/// ([`plateaued`]) fits a line through 6 or 7 validations, whose rise then has a noise of about
+/// 1.2 times a validation's: 2% (its limit) was one std of it, and flat networks failed it.
+pub const FAST_WEIGHT_AVERAGE: f32 = 0.99;
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -149,6 +165,13 @@ pub struct TrainConfig {
     /// are the last steps' own batches (their forward passes give the statistics at no cost:
     /// see [`bn_momentum`]); at the end of a run without validation, extra forward passes.
     pub precise_bn_batches: usize,
+    /// The decay of an exponential moving average of the trainable weights (Polyak averaging:
+    /// `average = decay * average + (1 - decay) * weights` after every step), which is what
+    /// the validations score and what the run keeps; none: the weights of the step (the
+    /// paper's). BatchNorm's statistics are those of the step's weights (precise BN). Without
+    /// validations the run returns the weights of its last step either way.
+    #[serde(default)]
+    pub weight_average: Option<f32>,
 }
 
 impl TrainConfig {
@@ -174,6 +197,7 @@ impl TrainConfig {
             min_improvement: 0.01,
             min_steps: 0,
             precise_bn_batches: 4,
+            weight_average: None,
         }
     }
 
@@ -183,7 +207,11 @@ impl TrainConfig {
     /// the budget, held there for the last 30% (the window of the plateau test, [`plateaued`]),
     /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement of the loss
     /// or of the mIoU once 70% of the budget is spent: where the cosine has come down to its
-    /// floor, and where the plateau test of [`plateaued`] looks.
+    /// floor, and where the plateau test of [`plateaued`] looks. The validations score, and the
+    /// run keeps, the average of the weights ([`FAST_WEIGHT_AVERAGE`]): on the default run's
+    /// recordings (2026-12-24, AVX-512 EPYC) UFO 26.3 +- 0.3 and LiDAR-only 23.8 +- 1.0 mIoU on
+    /// the headline exact row against 25.9 +- 0.3 and 23.7 +- 1.2 with the step's weights, all
+    /// six networks flat either way; what it changes is the noise of the validations.
     ///
     /// Why the hold: a cosine that reaches its floor only at the last step anneals through the
     /// whole window of the plateau test, and annealing alone raises the validation there, so
@@ -220,6 +248,7 @@ impl TrainConfig {
             patience: Some(5),
             min_steps: plateau_window_start(steps),
             precise_bn_batches: FAST_PRECISE_BN_BATCHES,
+            weight_average: Some(FAST_WEIGHT_AVERAGE),
             ..TrainConfig::paper(8)
         }
     }
@@ -564,6 +593,78 @@ fn param_ids(model: &FusionNet) -> Vec<u64> {
     let mut ids = Ids(Vec::new());
     model.visit(&mut ids);
     ids.0
+}
+
+/// An exponential moving average of a network's trainable parameters
+/// ([`TrainConfig::weight_average`]), in their visit order; BatchNorm's running statistics are
+/// not trainable and stay the network's own. Written by hand: a few lines over burn's module
+/// visitor and mapper.
+struct WeightAverage {
+    decay: f32,
+    values: Vec<Vec<f32>>,
+}
+
+impl WeightAverage {
+    fn new(decay: f32) -> WeightAverage {
+        WeightAverage {
+            decay,
+            values: Vec::new(),
+        }
+    }
+
+    /// The average of a checkpoint: the trainable parameters of `model`.
+    fn of(decay: f32, model: &FusionNet) -> WeightAverage {
+        let mut average = WeightAverage::new(decay);
+        average.update(model);
+        average
+    }
+
+    /// Folds in the weights of `model` (the first call takes them as they are).
+    fn update(&mut self, model: &FusionNet) {
+        struct Fold<'a>(&'a mut WeightAverage, usize);
+        impl ModuleVisitor for Fold<'_> {
+            fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                let value = param.val();
+                if !value.is_require_grad() {
+                    return;
+                }
+                let x = value.into_data().try_into_vec::<f32>().expect("f32 parameters");
+                let (values, decay) = (&mut self.0.values, self.0.decay);
+                match values.get_mut(self.1) {
+                    Some(v) => {
+                        for (a, x) in v.iter_mut().zip(x) {
+                            *a = decay * *a + (1.0 - decay) * x;
+                        }
+                    }
+                    None => values.push(x),
+                }
+                self.1 += 1;
+            }
+        }
+        model.visit(&mut Fold(self, 0));
+    }
+
+    /// `model` with the average in place of its trainable parameters (ids, running statistics
+    /// and the rest kept).
+    fn applied_to(&self, model: &FusionNet) -> FusionNet {
+        struct Put<'a>(&'a [Vec<f32>], usize);
+        impl ModuleMapper for Put<'_> {
+            fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+                if !param.val().is_require_grad() {
+                    return param;
+                }
+                let Some(values) = self.0.get(self.1) else {
+                    return param;
+                };
+                self.1 += 1;
+                param.map(|t| {
+                    let (shape, device) = (t.shape(), t.device());
+                    Tensor::<D>::from_data(TensorData::new(values.clone(), shape), &device).set_require_grad(true)
+                })
+            }
+        }
+        model.clone().map(&mut Put(&self.values, 0))
+    }
 }
 
 /// Gives the parameters the ids they had in a checkpointed run of the same network (same
@@ -923,6 +1024,11 @@ pub fn train(
     let mut validations: Vec<Validation> = Vec::new();
     let (mut best_step, mut since_best): (Option<usize>, usize) = (None, 0);
     let mut best: Option<Vec<u8>> = None;
+    // Only validations use the average: without them it is not kept.
+    let mut average = cfg
+        .weight_average
+        .filter(|_| cfg.validate_every > 0 && !validation.is_empty())
+        .map(WeightAverage::new);
     let fingerprint = if checkpoints.is_some() {
         data_fingerprint(samples, validation)
     } else {
@@ -991,6 +1097,10 @@ pub fn train(
                     message: e.to_string(),
                 })?);
             }
+            if let Some(a) = &mut average {
+                let averaged = load_weights(model.clone(), &dir.join("average.safetensors"))?;
+                *a = WeightAverage::of(a.decay, &averaged);
+            }
         }
     }
     let began = std::time::Instant::now();
@@ -1026,13 +1136,21 @@ pub fn train(
             );
             prepared = upcoming;
             model = next;
+            if let Some(a) = &mut average {
+                a.update(&model);
+            }
             let rate = cfg.schedule.rate(cfg.learning_rate, step, total);
             losses.push(value);
             frames_this_run += frames;
             step += 1;
             if cfg.validate_every > 0 && !validation.is_empty() && (step % cfg.validate_every == 0 || step == total) {
                 // The running statistics are the last batches' mean (bn_momentum).
-                let (loss, confusion) = validate_on(&model.clone().valid(), net_cfg, &held_out);
+                // The weights validated (and kept): their average where the run keeps one.
+                let validated = match &average {
+                    Some(a) => a.applied_to(&model),
+                    None => model.clone(),
+                };
+                let (loss, confusion) = validate_on(&validated.clone().valid(), net_cfg, &held_out);
                 let mean_iou = confusion.mean_iou().map(|m| m as f32);
                 // A gain of either the loss or the mIoU defers the early stop; the kept weights
                 // follow `cfg.keep`.
@@ -1058,7 +1176,7 @@ pub fn train(
                 }
                 if better {
                     best_step = Some(step);
-                    best = Some(weights_bytes(&model)?);
+                    best = Some(weights_bytes(&validated)?);
                 }
                 stopped_early = step < total && stops_early(cfg, since_best, step, &validations);
             }
@@ -1076,6 +1194,9 @@ pub fn train(
             {
                 sync_running_statistics(&model);
                 save_weights(&model, &dir.join("model.safetensors"))?;
+                if let Some(a) = &average {
+                    save_weights(&a.applied_to(&model), &dir.join("average.safetensors"))?;
+                }
                 if let Some(b) = &best {
                     let path = dir.join("best.safetensors");
                     sim::fs::write_atomic(&path, b).map_err(|e| TrainError::Checkpoint {
@@ -1153,6 +1274,58 @@ pub fn cell_accuracy(pred: &[u8], labels: &[u8]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_weight_average_folds_each_step_in_at_its_decay() {
+        use crate::nn::fusion::Variant;
+        let net = NetConfig::preset(sim::scenario::spec::PipelinePreset::Ci, 10, Variant::LidarOnly);
+        let model_of = |seed| {
+            new_training(
+                &net,
+                &TrainConfig {
+                    seed,
+                    ..TrainConfig::tiny(1)
+                },
+            )
+            .0
+        };
+        let (a, b) = (model_of(1), model_of(2));
+        // The trainable parameters in visit order (running statistics left out).
+        let trainable = |m: &FusionNet| {
+            struct Get(Vec<Vec<f32>>);
+            impl ModuleVisitor for Get {
+                fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+                    let v = param.val();
+                    if v.is_require_grad() {
+                        self.0.push(v.into_data().try_into_vec::<f32>().expect("f32"));
+                    }
+                }
+            }
+            let mut get = Get(Vec::new());
+            m.visit(&mut get);
+            get.0
+        };
+        let (pa, pb) = (trainable(&a), trainable(&b));
+        assert!(!pa.is_empty() && pa != pb, "two initialisations");
+        let mut average = WeightAverage::new(0.75);
+        average.update(&a);
+        assert_eq!(trainable(&average.applied_to(&b)), pa, "the first step taken as it is");
+        average.update(&b);
+        let expected: Vec<Vec<f32>> = pa
+            .iter()
+            .zip(&pb)
+            .map(|(x, y)| x.iter().zip(y).map(|(x, y)| 0.75 * x + 0.25 * y).collect())
+            .collect();
+        let applied = average.applied_to(&a);
+        assert_eq!(trainable(&applied), expected, "0.75 of the average, 0.25 of the step");
+        assert_eq!(
+            param_ids(&applied),
+            param_ids(&a),
+            "ids kept (Adam's state is keyed by them)"
+        );
+        // A checkpoint's average comes back as it was.
+        assert_eq!(WeightAverage::of(0.75, &applied).values, expected);
+    }
 
     #[test]
     fn batch_norm_averages_the_last_batches_before_each_validation() {
