@@ -115,6 +115,15 @@ pub const FAST_PRECISE_BN_BATCHES: usize = 16;
 /// 1.2 times a validation's: 2% (its limit) was one std of it, and flat networks failed it.
 pub const FAST_WEIGHT_AVERAGE: f32 = 0.99;
 
+/// The decay of [`TrainConfig::fast`]'s average for a budget of `steps`: a horizon
+/// (`1 / (1 - decay)`) of 10% of the budget, at most [`FAST_WEIGHT_AVERAGE`]'s 100 steps (every
+/// run of 1,000 steps or more). Over the whole of a short run an average of 100 steps would
+/// reach back into its first steps: the CI sweep's 100 steps of 8 frames scored 7.0-9.4 mIoU
+/// with it against the 10 of its gate.
+pub fn fast_weight_average(steps: usize) -> f32 {
+    (1.0 - 10.0 / steps.max(1) as f64).clamp(0.0, FAST_WEIGHT_AVERAGE as f64) as f32
+}
+
 /// Training settings; the paper's are [`TrainConfig::paper`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
@@ -208,7 +217,7 @@ impl TrainConfig {
     /// `steps` steps, 20 validations, early stop after 5 without a 1% improvement of the loss
     /// or of the mIoU once 70% of the budget is spent: where the cosine has come down to its
     /// floor, and where the plateau test of [`plateaued`] looks. The validations score, and the
-    /// run keeps, the average of the weights ([`FAST_WEIGHT_AVERAGE`]): on the default run's
+    /// run keeps, the average of the weights ([`fast_weight_average`]): on the default run's
     /// recordings (2026-12-24, AVX-512 EPYC) UFO 26.3 +- 0.3 and LiDAR-only 23.8 +- 1.0 mIoU on
     /// the headline exact row against 25.9 +- 0.3 and 23.7 +- 1.2 with the step's weights, all
     /// six networks flat either way; what it changes is the noise of the validations.
@@ -248,7 +257,7 @@ impl TrainConfig {
             patience: Some(5),
             min_steps: plateau_window_start(steps),
             precise_bn_batches: FAST_PRECISE_BN_BATCHES,
-            weight_average: Some(FAST_WEIGHT_AVERAGE),
+            weight_average: Some(fast_weight_average(steps)),
             ..TrainConfig::paper(8)
         }
     }
@@ -1325,6 +1334,11 @@ mod tests {
         );
         // A checkpoint's average comes back as it was.
         assert_eq!(WeightAverage::of(0.75, &applied).values, expected);
+        // The fast configuration's decay: a horizon of 10% of a short budget, 100 steps at most.
+        assert_eq!(fast_weight_average(1072), FAST_WEIGHT_AVERAGE);
+        assert_eq!(fast_weight_average(2144), FAST_WEIGHT_AVERAGE);
+        assert_eq!(fast_weight_average(100), 0.9);
+        assert_eq!((fast_weight_average(10), fast_weight_average(3)), (0.0, 0.0));
     }
 
     #[test]
