@@ -206,6 +206,10 @@ enum Command {
         /// Network preset (BEV grid, voxels, channels); default: the scenario's `[pipeline] preset`.
         #[arg(long, value_enum)]
         preset: Option<PresetArg>,
+        /// Train the variants on these recordings instead of simulating the scenario (as `run
+        /// --recordings`: a `simulate` output, a folder of .mcap files, RELLIS-3D sequences).
+        #[arg(long)]
+        recordings: Option<PathBuf>,
         #[command(flatten)]
         options: RunOptions,
     },
@@ -385,11 +389,12 @@ fn dispatch(command: Command) -> Result<()> {
             scenario,
             out,
             preset,
+            recordings,
             options,
         } => {
             let scenario = with_preset(load(&scenario)?, preset, &options);
             let out = out.unwrap_or_else(|| PathBuf::from("runs").join(format!("{}-ablate", scenario.name)));
-            let md = ablate::run(&scenario, &out, &options)?;
+            let md = ablate::run(&scenario, &out, &options, recordings.as_deref())?;
             println!("{md}");
             println!("ablation.md and ablation.json in {}", out.display());
         }

@@ -9,7 +9,7 @@ use ufo::nn::fusion::Variant;
 
 use crate::options::RunOptions;
 use crate::pipeline::methods::{self, Lead, MethodResult};
-use crate::pipeline::run::{not_converged, prepare};
+use crate::pipeline::run::{not_converged, prepare, training_section};
 use crate::report::png;
 use crate::report::table::{self, pct_stat};
 
@@ -40,8 +40,10 @@ fn ordering(label: &str, a: &MethodResult, b: &MethodResult) -> String {
     )
 }
 
-pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> {
-    let p = prepare(scenario, out, opt, None)?;
+/// The ablation on a simulation of `scenario`, or on `recordings` when given (see
+/// [`prepare`]).
+pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Option<&Path>) -> Result<String> {
+    let p = prepare(scenario, out, opt, recordings)?;
     let steps = opt.steps_for(p.train_frames.len());
     let seeds = opt.seeds();
     let runs = [
@@ -128,6 +130,8 @@ pub fn run(scenario: &Scenario, out: &Path, opt: &RunOptions) -> Result<String> 
         get(Variant::NoAttention, false),
         get(Variant::EarlyFusion, false),
     ));
+    md.push_str("\n## Training\n\n");
+    md.push_str(&training_section(&all));
     png::write_atomic(&out.join("ablation.md"), &md)?;
     png::write_atomic(&out.join("ablation.json"), &serde_json::to_string_pretty(&results)?)?;
     Ok(md)

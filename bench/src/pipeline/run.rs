@@ -396,19 +396,38 @@ pub fn results_section(rows: &[&MethodResult]) -> String {
     for m in rows {
         s.push_str(&format!(" {} {};", m.method, pct_stat(&m.protocol_bias)));
     }
-    s.push_str(
-        "\n\nTraining (per seed: steps taken, the validation whose weights were kept, whether the validation's loss and mIoU flattened: the least-squares line through the validations of the last 30% of the run gains less than 2% over them):\n\n",
+    s.push_str("\n\n");
+    s.push_str(&training_section(rows));
+    s
+}
+
+/// Per network and seed: the steps taken, the validation whose weights were kept, whether the
+/// validation's loss and mIoU flattened (and what the last 30% of the budget gained).
+pub fn training_section(rows: &[&MethodResult]) -> String {
+    let mut s = String::from(
+        "Training (per seed: steps taken, the validation whose weights were kept, whether the validation's loss and mIoU flattened: the least-squares line through the validations of the last 30% of the run gains less than 2% over them):\n\n",
     );
     for m in rows {
         for r in &m.seeds {
             let rep = &r.train.report;
+            // A run resumed from a checkpoint timed only its own steps (none, when the
+            // checkpoint had finished).
+            let speed = if rep.resumed_from >= rep.steps {
+                "resumed from its finished checkpoint: not timed".to_string()
+            } else if rep.resumed_from > 0 {
+                format!(
+                    "{:.1} frames/s over the steps after its resume at {}",
+                    rep.frames_per_s, rep.resumed_from
+                )
+            } else {
+                format!("{:.1} frames/s", rep.frames_per_s)
+            };
             s.push_str(&format!(
-                "- {} seed {}: {} steps ({} frames, {:.1} frames/s), kept {}, {}; [loss curve](models/{}/seed-{}/loss.png)\n",
+                "- {} seed {}: {} steps ({} frames, {speed}), kept {}, {}; [loss curve](models/{}/seed-{}/loss.png)\n",
                 m.method,
                 r.seed,
                 rep.steps,
                 rep.frames_seen,
-                rep.frames_per_s,
                 kept_weights(&r.train),
                 flatness(rep, r.train.train.steps),
                 m.method,
