@@ -61,6 +61,7 @@ pub enum Stream {
     Actors = 8,
     Sensors = 9,
     Drive = 10,
+    Potholes = 11,
 }
 
 /// The generator of one stream.

@@ -147,16 +147,62 @@ fn puddles_are_flat_and_lie_in_depressions() {
     }
 }
 
+/// Puddle samples of `world` within the driven surface of its first road (the loop the drives
+/// follow).
+fn puddle_samples_on_the_loop(world: &World) -> usize {
+    let road = &world.roads[0];
+    let hw = road.width_m * 0.5;
+    let g = world.grid;
+    (0..g.len())
+        .filter(|&i| world.ground[i] == Class::Puddle)
+        .filter(|&i| {
+            let p = g.position(i % g.nx, i / g.nx);
+            road.centreline
+                .iter()
+                .any(|c| (c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2) <= hw * hw)
+        })
+        .count()
+}
+
+#[test]
+fn the_default_worlds_potholes_put_water_where_the_drives_go() {
+    let spec = Scenario::embedded_default().spec.world;
+    assert!(spec.roads.potholes_per_km > 0.0);
+    let with = World::generate(&spec);
+    let without = World::generate(&sim::scenario::spec::WorldSpec {
+        roads: sim::scenario::spec::RoadSpec {
+            potholes_per_km: 0.0,
+            ..spec.roads.clone()
+        },
+        ..spec.clone()
+    });
+    // The relief's puddles keep off the road (depressions with their bottom on it stay dry),
+    // so on the loop's surface there is (nearly) no water without potholes; with them, at
+    // least 10 m^2 (0.1 m samples). The total puddle area is the scenario's either way.
+    let (on, off) = (puddle_samples_on_the_loop(&with), puddle_samples_on_the_loop(&without));
+    assert!(
+        on >= 1000 && on > 20 * off.max(1),
+        "{on} puddle samples on the loop with potholes, {off} without"
+    );
+    let share = |w: &World| w.ground_coverage()[Class::Puddle.index() as usize];
+    assert!((share(&with) - share(&without)).abs() < 0.001);
+}
+
 #[test]
 fn road_grade_is_bounded() {
     for scenario in [Scenario::embedded_ci(), Scenario::embedded_default()] {
         let world = World::generate(&scenario.spec.world);
         let max_grade = scenario.spec.world.roads.max_grade;
+        // The profile's grade: a baseline with an end in a pothole (up to 25 cm deep) is not.
+        let in_hole = |p: [f32; 2]| world.potholes.iter().any(|h| h.depth_at(p) > 0.0);
         for road in &world.roads {
             // Over 2 m baselines; micro-relief (1 cm on roads) may add 0.01 m / 2 m = 0.005.
             let step = 4;
             for i in (0..road.centreline.len().saturating_sub(step)).step_by(step) {
                 let (a, b) = (road.centreline[i], road.centreline[i + step]);
+                if in_hole(a) || in_hole(b) {
+                    continue;
+                }
                 let ds = ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt();
                 let (ha, hb) = (
                     world.height_at(a[0], a[1]).expect("inside"),

@@ -26,6 +26,9 @@ pub struct WorldSummary {
     pub objects: Vec<(String, usize)>,
     pub actors: usize,
     pub road_length_m: f32,
+    /// Holes carved into the roads, and how many of them hold water.
+    pub potholes: usize,
+    pub potholes_wet: usize,
 }
 
 /// Generates the world, prints a summary, writes PNGs and `world.json` into `out`.
@@ -123,7 +126,22 @@ fn summarise(scenario: &Scenario, world: &World, generate_s: f64) -> WorldSummar
             .collect(),
         actors: world.actors.len(),
         road_length_m: world.roads.iter().map(|r| r.length_m()).sum(),
+        potholes: world.potholes.len(),
+        potholes_wet: world.potholes.iter().filter(|h| holds_water(world, h)).count(),
     }
+}
+
+/// Whether a pothole has water in it: a puddle sample inside its rim.
+fn holds_water(world: &World, hole: &sim::world::pothole::Pothole) -> bool {
+    let r = hole.half_length_m.max(hole.half_width_m);
+    let (c, g) = (hole.centre, world.grid);
+    g.sample_range([c[0] - r, c[1] - r], [c[0] + r, c[1] + r])
+        .is_some_and(|(xs, ys)| {
+            ys.into_iter().any(|iy| {
+                xs.clone()
+                    .any(|ix| world.ground[g.index(ix, iy)] == Class::Puddle && hole.depth_at(g.position(ix, iy)) > 0.0)
+            })
+        })
 }
 
 /// Writes the world as a PLY mesh (see [`sim::world::mesh`]); returns the face count.

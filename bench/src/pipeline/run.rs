@@ -214,13 +214,13 @@ pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
         format!(
             "**Not a measurement**: the validation loss or mIoU of {} was still improving when training ended \
              after a budget of {budget} steps (see the loss curves); give the networks more steps or frames: \
-             `--steps {}` is three times the budget, in about three times the training time (`ufo-bench run \
+             `--steps {}` is twice the budget, in about twice the training time (`ufo-bench run \
              --recordings THIS_RUN --steps {} --out NEW_RUN` trains again on these recordings; on the default \
-             scenario three times the budget flattened UFO seeds 7 and 1007, not LiDAR-only seed 7: README, \
-             \"Results\"). The scores below say what this budget gives, not what the method reaches.",
+             scenario twice the budget flattened 5 of the 6 networks: README, \"Results\"). The scores below \
+             say what this budget gives, not what the method reaches.",
             open.join(", "),
-            3 * budget,
-            3 * budget
+            2 * budget,
+            2 * budget
         )
     })
 }

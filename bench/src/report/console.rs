@@ -73,8 +73,13 @@ pub fn print_world(summary: &WorldSummary, out: &Path) {
         summary.fingerprint
     );
     println!(
-        "height {:.2} .. {:.2} m, roads {:.0} m, {} moving actors",
-        summary.height_range_m[0], summary.height_range_m[1], summary.road_length_m, summary.actors
+        "height {:.2} .. {:.2} m, roads {:.0} m ({} potholes, {} holding water), {} moving actors",
+        summary.height_range_m[0],
+        summary.height_range_m[1],
+        summary.road_length_m,
+        summary.potholes,
+        summary.potholes_wet,
+        summary.actors
     );
     println!("{:<10} {:>9} {:>9}", "class", "ground %", "top %");
     for class in Class::ALL {

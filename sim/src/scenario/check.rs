@@ -309,6 +309,7 @@ impl Checker<'_> {
         self.range("world.roads.width_m", rd.width_m, 1.0, 20.0);
         self.range("world.roads.shoulder_m", rd.shoulder_m, 0.0, 10.0);
         self.range("world.roads.max_grade", rd.max_grade, 0.01, 0.5);
+        self.range("world.roads.potholes_per_km", rd.potholes_per_km, 0.0, 500.0);
         if rd.branches > 0 && rd.loops == 0 {
             self.fail(
                 "world.roads.branches",

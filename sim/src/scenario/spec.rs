@@ -198,6 +198,10 @@ pub struct RoadSpec {
     pub shoulder_m: f32,
     /// Largest grade along the road (rise over run), in [0.01, 0.5]. Default: 0.12.
     pub max_grade: f32,
+    /// Potholes per kilometre of road, in [0, 500]: shallow bowls (1.6-5 m long, 0.8-2.4 m
+    /// wide, 6-16 cm deep) in the driven surface and half the shoulder, holding water where
+    /// the grade lets them (part of `coverage.puddle`). Default: 0 (none).
+    pub potholes_per_km: f32,
 }
 
 impl Default for RoadSpec {
@@ -211,6 +215,7 @@ impl Default for RoadSpec {
             width_m: 4.5,
             shoulder_m: 1.0,
             max_grade: 0.12,
+            potholes_per_km: 0.0,
         }
     }
 }

@@ -21,6 +21,7 @@ use crate::scenario::spec::WorldSpec;
 use crate::world::actor::{self, Actor};
 use crate::world::object::{Object, TERRAIN_INSTANCE};
 use crate::world::place::{Site, place_all};
+use crate::world::pothole::{self, Pothole};
 use crate::world::puddle;
 use crate::world::road::{self, Road, RoadField};
 use crate::world::terrain::{self, ROAD_BLEND_M};
@@ -72,6 +73,8 @@ pub struct World {
     pub water_level_m: Vec<f32>,
     /// The road network.
     pub roads: Vec<Road>,
+    /// The holes carved into the roads (`potholes_per_km`), dry or holding water.
+    pub potholes: Vec<Pothole>,
     /// Static objects and plants.
     pub objects: Vec<Object>,
     /// Moving actors.
@@ -134,10 +137,26 @@ impl World {
         let reach = hw + spec.roads.shoulder_m + ROAD_BLEND_M.max(spec.vegetation.road_clearance_m + 3.0) + 1.0;
         let road_field = RoadField::compute(&roads, &grid, reach);
         terrain::stamp_roads(&mut heights, &road_field, hw, spec.roads.shoulder_m);
-        // 3. Puddles in depressions, flat.
-        let puddles = puddle::find_puddles(&heights, &grid, spec.coverage.puddle, |i| {
-            road_field.distance_m[i] <= hw + spec.roads.shoulder_m
-        });
+        // 3. Potholes in the road, then puddles in the relief's depressions (the rest of the
+        // puddle coverage), all flat.
+        let holes = pothole::place(&roads, &spec.roads, &mut stream(seed, Stream::Potholes));
+        let hole_of = pothole::carve(&mut heights, &grid, &holes);
+        let fill = puddle::priority_flood(&heights, &grid);
+        let mut puddles = pothole::water(&heights, &grid, &holes, &hole_of);
+        let in_holes = puddles.mask.iter().filter(|&&m| m).count() as f32 / grid.len() as f32;
+        let relief = puddle::find_puddles(
+            &heights,
+            &fill,
+            &grid,
+            (spec.coverage.puddle - in_holes).max(0.0),
+            |i| road_field.distance_m[i] <= hw + spec.roads.shoulder_m || hole_of[i] != u32::MAX,
+        );
+        for (i, wet) in relief.mask.iter().enumerate() {
+            if *wet && !puddles.mask[i] {
+                puddles.mask[i] = true;
+                puddles.level_m[i] = relief.level_m[i];
+            }
+        }
         for (i, wet) in puddles.mask.iter().enumerate() {
             if *wet {
                 heights[i] = puddles.level_m[i];
@@ -180,6 +199,7 @@ impl World {
             heights,
             ground,
             roads,
+            potholes: holes,
             objects: Vec::new(),
             actors,
             terrain,

@@ -1,4 +1,4 @@
-//! The procedural world: relief, roads, puddles, materials, objects and moving actors, all
+//! The procedural world: relief, roads, potholes and puddles, materials, objects and moving actors, all
 //! parry colliders carrying class and instance id; [`World::generate`] builds it.
 
 pub mod actor;
@@ -8,6 +8,7 @@ pub mod mesh;
 pub mod noise_field;
 pub mod object;
 pub mod place;
+pub mod pothole;
 pub mod puddle;
 pub mod road;
 pub mod terrain;

@@ -31,7 +31,8 @@ fn key(v: f32) -> u32 {
     if b & 0x8000_0000 != 0 { !b } else { b | 0x8000_0000 }
 }
 
-fn neighbours(grid: &GridSpec, i: usize) -> impl Iterator<Item = usize> {
+/// The 4-neighbours of sample `i` inside the grid.
+pub(crate) fn neighbours(grid: &GridSpec, i: usize) -> impl Iterator<Item = usize> {
     let (nx, ny) = (grid.nx, grid.ny);
     let (ix, iy) = (i % nx, i / nx);
     [
@@ -85,13 +86,18 @@ pub fn priority_flood(heights: &[f32], grid: &GridSpec) -> Vec<f32> {
 }
 
 /// Chooses puddles covering `target_fraction` of the grid (or every depression, if they are
-/// fewer).
+/// fewer); `fill` is [`priority_flood`] of `heights`.
 ///
 /// Depressions whose bottom is a sample where `dry` is true (the graded road surface) hold no
 /// water: a shallow dip along a road profile would otherwise fill as a one-sample line.
-pub fn find_puddles(heights: &[f32], grid: &GridSpec, target_fraction: f32, dry: impl Fn(usize) -> bool) -> Puddles {
+pub fn find_puddles(
+    heights: &[f32],
+    fill: &[f32],
+    grid: &GridSpec,
+    target_fraction: f32,
+    dry: impl Fn(usize) -> bool,
+) -> Puddles {
     let n = grid.len();
-    let fill = priority_flood(heights, grid);
     // Label depressions (4-connected samples below `fill`) and find each one's bottom.
     let mut comp = vec![u32::MAX; n];
     let mut bottoms: Vec<f32> = Vec::new();
@@ -169,7 +175,7 @@ mod tests {
         let fill = priority_flood(&h, &g);
         assert!(fill.iter().all(|&f| f == 1.0));
         // A tiny target wets the bottom only, at a flat level below the ring.
-        let p = find_puddles(&h, &g, 1.0 / 25.0, |_| false);
+        let p = find_puddles(&h, &fill, &g, 1.0 / 25.0, |_| false);
         assert_eq!(p.mask.iter().filter(|&&m| m).count(), 1);
         assert!(p.mask[g.index(2, 2)]);
         assert!(p.level_m[g.index(2, 2)] <= 0.5);
