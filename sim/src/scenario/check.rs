@@ -492,6 +492,21 @@ mod tests {
     }
 
     #[test]
+    fn potholes_per_km_out_of_range_names_the_field_and_value() {
+        for bad in ["-1.0", "501.0", "nan"] {
+            let text = format!("[world.roads]\npotholes_per_km = {bad}\n");
+            let msg = Scenario::from_toml_str(&text, "p.toml", "p")
+                .expect_err("out of range")
+                .to_string();
+            assert!(
+                msg.contains("p.toml") && msg.contains("world.roads.potholes_per_km"),
+                "{msg}"
+            );
+        }
+        Scenario::from_toml_str("[world.roads]\npotholes_per_km = 60.0\n", "p.toml", "p").expect("in range");
+    }
+
+    #[test]
     fn a_road_that_does_not_fit_the_world_is_an_error() {
         // Used to pass the checker and panic in the road layout (`f32::clamp` with min > max).
         let e = Scenario::from_toml_str("[world]\nsize_x_m = 12.0\nsize_y_m = 12.0\n", "t.toml", "t")
