@@ -198,8 +198,8 @@ pub struct RoadSpec {
     pub shoulder_m: f32,
     /// Largest grade along the road (rise over run), in [0.01, 0.5]. Default: 0.12.
     pub max_grade: f32,
-    /// Potholes per kilometre of road, in [0, 500]: shallow bowls (1.6-5 m long, 0.8-2.4 m
-    /// wide, 6-16 cm deep) in the driven surface and half the shoulder, holding water where
+    /// Potholes per kilometre of road, in [0, 500]: shallow bowls (2-7 m long, 1.2-3.6 m
+    /// wide, 10-25 cm deep) in the driven surface and half the shoulder, holding water where
     /// the grade lets them (part of `coverage.puddle`). Default: 0 (none).
     pub potholes_per_km: f32,
 }
