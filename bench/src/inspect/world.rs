@@ -133,15 +133,13 @@ fn summarise(scenario: &Scenario, world: &World, generate_s: f64) -> WorldSummar
 
 /// Whether a pothole has water in it: a puddle sample inside its rim.
 fn holds_water(world: &World, hole: &sim::world::pothole::Pothole) -> bool {
-    let r = hole.half_length_m.max(hole.half_width_m);
-    let (c, g) = (hole.centre, world.grid);
-    g.sample_range([c[0] - r, c[1] - r], [c[0] + r, c[1] + r])
-        .is_some_and(|(xs, ys)| {
-            ys.into_iter().any(|iy| {
-                xs.clone()
-                    .any(|ix| world.ground[g.index(ix, iy)] == Class::Puddle && hole.depth_at(g.position(ix, iy)) > 0.0)
-            })
+    let g = world.grid;
+    hole.footprint(&g).is_some_and(|(xs, ys)| {
+        ys.into_iter().any(|iy| {
+            xs.clone()
+                .any(|ix| world.ground[g.index(ix, iy)] == Class::Puddle && hole.depth_at(g.position(ix, iy)) > 0.0)
         })
+    })
 }
 
 /// Writes the world as a PLY mesh (see [`sim::world::mesh`]); returns the face count.

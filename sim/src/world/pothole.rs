@@ -10,6 +10,7 @@
 //! invariants as the relief's puddles (a flat surface, every dry neighbour at or above it).
 
 use std::collections::VecDeque;
+use std::ops::Range;
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -49,6 +50,21 @@ impl Pothole {
         } else {
             self.depth_m * (1.0 - s2) * (1.0 - s2)
         }
+    }
+
+    /// The samples of `grid` whose square around the centre holds the ellipse (`None` where
+    /// it lies outside the grid): every sample [`Pothole::depth_at`] can lower.
+    pub fn footprint(&self, grid: &GridSpec) -> Option<(Range<usize>, Range<usize>)> {
+        let r = self.half_length_m.max(self.half_width_m);
+        let c = self.centre;
+        grid.sample_range([c[0] - r, c[1] - r], [c[0] + r, c[1] + r])
+    }
+
+    /// The footprint's samples as grid indices with their positions.
+    fn samples(&self, grid: &GridSpec) -> impl Iterator<Item = (usize, [f32; 2])> + '_ {
+        let (xs, ys) = self.footprint(grid).unwrap_or((0..0, 0..0));
+        let grid = *grid;
+        ys.flat_map(move |iy| xs.clone().map(move |ix| (grid.index(ix, iy), grid.position(ix, iy))))
     }
 }
 
@@ -97,20 +113,11 @@ pub fn carve(heights: &mut [f32], grid: &GridSpec, holes: &[Pothole]) -> Vec<u32
     let mut owner = vec![u32::MAX; grid.len()];
     let mut depth = vec![0.0f32; grid.len()];
     for (k, hole) in holes.iter().enumerate() {
-        let r = hole.half_length_m.max(hole.half_width_m);
-        let min = [hole.centre[0] - r, hole.centre[1] - r];
-        let max = [hole.centre[0] + r, hole.centre[1] + r];
-        let Some((xs, ys)) = grid.sample_range(min, max) else {
-            continue;
-        };
-        for iy in ys {
-            for ix in xs.clone() {
-                let d = hole.depth_at(grid.position(ix, iy));
-                let i = grid.index(ix, iy);
-                if d > depth[i] {
-                    depth[i] = d;
-                    owner[i] = k as u32;
-                }
+        for (i, p) in hole.samples(grid) {
+            let d = hole.depth_at(p);
+            if d > depth[i] {
+                depth[i] = d;
+                owner[i] = k as u32;
             }
         }
     }
@@ -124,36 +131,28 @@ pub fn carve(heights: &mut [f32], grid: &GridSpec, holes: &[Pothole]) -> Vec<u32
 /// level, `bottom + WATER_FRACTION * depth`, or, where water that high would leave the hole's
 /// own samples (`owner`, from [`carve`]: a hole on a grade, or cut into an embankment's
 /// side), the highest level that stays inside, found by bisection. The water is thus
-/// enclosed by the hole's own dry samples, at one flat level; a hole whose water would reach
-/// water already placed stays dry.
+/// enclosed by the hole's own dry samples, at one flat level (the holes own disjoint samples,
+/// so no two waters meet).
 pub fn water(heights: &[f32], grid: &GridSpec, holes: &[Pothole], owner: &[u32]) -> Puddles {
     let n = grid.len();
     let mut mask = vec![false; n];
     let mut level_m = vec![0.0f32; n];
-    // Each hole's lowest sample (the first in grid order among equals).
-    let mut bottom: Vec<Option<usize>> = vec![None; holes.len()];
-    for (i, &k) in owner.iter().enumerate() {
-        if k == u32::MAX {
-            continue;
-        }
-        let b = &mut bottom[k as usize];
-        if b.is_none_or(|j| heights[i] < heights[j]) {
-            *b = Some(i);
-        }
-    }
     let mut scratch = Flood {
         seen: vec![false; n],
         queue: VecDeque::new(),
         component: Vec::new(),
     };
     for (k, hole) in holes.iter().enumerate() {
-        let Some(b) = bottom[k] else {
+        let inside = |i: usize| owner[i] == k as u32;
+        // The hole's lowest own sample (the first in grid order among equals).
+        let Some(b) = hole
+            .samples(grid)
+            .map(|(i, _)| i)
+            .filter(|&i| inside(i))
+            .reduce(|j, i| if heights[i] < heights[j] { i } else { j })
+        else {
             continue;
         };
-        if mask[b] {
-            continue;
-        }
-        let inside = |i: usize| owner[i] == k as u32 && !mask[i];
         let mut level = heights[b] + WATER_FRACTION * hole.depth_m;
         if !scratch.run(heights, grid, b, level, &inside) {
             // Bisect between the bottom (nothing) and the wanted level (escapes).
