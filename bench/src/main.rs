@@ -137,6 +137,12 @@ enum Command {
         /// a return is a surface, so a sky label there is the segmentation's error).
         #[arg(long)]
         sky_as_void: bool,
+        /// Frames before and after each reference frame whose scans vote, as `PAST,FUTURE`
+        /// (the paper's: 50,100). `0,0` labels each frame from its own scan alone: the image
+        /// projected through one scan, the reference a network's "scan's own cells" row can be
+        /// held against. `run` and `train` use the paper's.
+        #[arg(long, value_parser = pseudo::parse_window, default_value = "50,100")]
+        window: (usize, usize),
     },
     /// Train the fusion network on the train_* recordings and their pseudo-labels (resumes
     /// from OUT/checkpoint when interrupted).
@@ -448,11 +454,13 @@ fn dispatch(command: Command) -> Result<()> {
             height_crop,
             no_deskew,
             sky_as_void,
+            window,
         } => {
             let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, &recordings, &out)?;
             let reading = pseudo::Reading {
                 deskew: !no_deskew,
                 skip_sky: !sky_as_void,
+                window,
             };
             let results = pseudo::run(&recordings, &out, &seg, None, height_crop.into(), reading)?;
             console::print_audit(&results, &out);

@@ -61,6 +61,44 @@ fn a_hand_built_cell_gives_the_entropy_of_eq_4() {
 }
 
 #[test]
+fn a_single_scan_labels_only_its_own_cells() {
+    // Two identity-pose frames: frame 0 has road returns in one cell, frame 1 dirt returns in
+    // another. The paper's window gives frame 0 both cells; one scan alone, its own only.
+    let cfg = config();
+    let (a, b) = (Vector::new(10.1, 0.1, -1.5), Vector::new(20.1, 4.1, -1.5));
+    let points = vec![
+        LabelledPoints {
+            world: vec![a; 2],
+            class: vec![Class::Road.index(); 2],
+        },
+        LabelledPoints {
+            world: vec![b; 3],
+            class: vec![Class::Dirt.index(); 3],
+        },
+    ];
+    let poses = [Pose::IDENTITY; 2];
+    let cell = |p: Vector| {
+        let (r, c) = cfg.grid.cell_of(p.x, p.y).expect("in crop");
+        r * cfg.grid.cols() + c
+    };
+    let known = |labels: &[u8]| labels.iter().filter(|&&l| l != UNKNOWN_LABEL).count();
+    let window = aggregate(&cfg, &points, &poses, 0);
+    assert_eq!(
+        (window.labels[cell(a)], window.labels[cell(b)], known(&window.labels)),
+        (Class::Road.index(), Class::Dirt.index(), 2)
+    );
+    let single = aggregate_all(&cfg.single_scan(), &points, &poses);
+    assert_eq!(
+        (single[0].labels[cell(a)], known(&single[0].labels)),
+        (Class::Road.index(), 1)
+    );
+    assert_eq!(
+        (single[1].labels[cell(b)], known(&single[1].labels)),
+        (Class::Dirt.index(), 1)
+    );
+}
+
+#[test]
 fn a_moving_actor_leaves_no_trail() {
     // Grass everywhere in every frame; a dynamic point moving 1 m a frame along x.
     let cfg = config();

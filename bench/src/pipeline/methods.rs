@@ -78,7 +78,7 @@ pub struct RowStats {
 }
 
 impl RowStats {
-    fn of<'a>(scores: impl Iterator<Item = &'a Score> + Clone) -> RowStats {
+    pub fn of<'a>(scores: impl Iterator<Item = &'a Score> + Clone) -> RowStats {
         RowStats {
             accuracy: Stat::of(scores.clone().map(|s| s.accuracy)),
             mean_iou: Stat::of(scores.clone().map(|s| s.mean_iou)),
@@ -191,11 +191,9 @@ pub fn train_and_predict(
             let train = trained.next().context("a training per method and seed")?;
             let model = load_model(&model_dir(variant, weighted, seed))?;
             let pred_dir = out.join("predictions").join(&method).join(format!("seed-{seed}"));
-            let mut predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
-            if k > 0 {
-                // The first seed's maps go to the results MCAP; the others stay on disk only.
-                predict.predictions.clear();
-            }
+            // Every seed's maps stay (about 1 MB each): the report scores them all on the
+            // reference's cells; the first seed's go to the results MCAP.
+            let predict = predict_on(&p.eval_frames, &p.grid, &model, &method, &pred_dir)?;
             runs.push(SeedRun { seed, train, predict });
         }
         results.push(method_result(method, variant, weighted, runs));

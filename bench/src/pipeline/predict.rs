@@ -182,6 +182,132 @@ fn input_cells(v: &ufo::voxel::Voxels, grid: &BevGrid) -> Vec<bool> {
     hit
 }
 
+/// A reference without a network, scored like the networks: its class maps, the cells it
+/// labels itself, and its scores on the rows' cells.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReferenceScores {
+    /// What it is, for a report.
+    pub method: String,
+    pub frames: usize,
+    /// The class its unlabelled cells get (the most frequent of the training pseudo-labels).
+    pub fallback: Class,
+    /// Share of the cells of the `exact, the scan's own cells` row that it labels itself (the
+    /// rest get the fallback).
+    pub own_share_scan_cells: Option<f64>,
+    /// The same over the observed cells (the headline exact row's).
+    pub own_share_observed: Option<f64>,
+    pub scores: Scores,
+    /// Against the exact world truth on the observed cells it labels itself (no fallback):
+    /// the reference first, then each method over its seeds on the same cells.
+    pub own_cells: Vec<(String, crate::pipeline::methods::RowStats)>,
+}
+
+/// The observed cells of a frame (pseudo-label and world truth known) that `labels` labels.
+pub fn own_observed_cells(f: &SplitFrame, labels: &[u8]) -> Vec<bool> {
+    labels
+        .iter()
+        .enumerate()
+        .map(|(k, &c)| {
+            c != UNKNOWN_LABEL
+                && f.sample.labels[k] != UNKNOWN_LABEL
+                && f.exact.as_ref().is_some_and(|e| e[k] != UNKNOWN_LABEL)
+        })
+        .collect()
+}
+
+/// `predictions` (one class map per frame) against each frame's exact world truth on its
+/// `cells`.
+pub fn score_on_cells(frames: &[SplitFrame], predictions: &[&[u8]], cells: &[Vec<bool>]) -> Score {
+    let mut m = ConfusionMatrix::default();
+    for ((f, pred), cells) in frames.iter().zip(predictions).zip(cells) {
+        let Some(world) = &f.exact else { continue };
+        let truth: Vec<u8> = world
+            .iter()
+            .zip(cells)
+            .map(|(&w, &c)| if c { w } else { UNKNOWN_LABEL })
+            .collect();
+        m.add(&truth, pred);
+    }
+    Score::of(&m)
+}
+
+/// Scores `labels` (one class map per evaluation frame, `UNKNOWN_LABEL` where it has none) on
+/// the cells of every row of the networks' ([`Matrices`]; the scan's cells are those of
+/// `voxel`, the networks' input), its unknown cells given `fallback`: every row's cells are
+/// the same for it as for the networks, and a cell it leaves open costs what a wrong class
+/// costs, not nothing.
+pub fn score_reference(
+    frames: &[SplitFrame],
+    labels: &[Vec<u8>],
+    fallback: Class,
+    voxel: &ufo::voxel::VoxelConfig,
+    grid: &BevGrid,
+    method: &str,
+) -> Result<ReferenceScores> {
+    anyhow::ensure!(
+        frames.len() == labels.len(),
+        "{method}: {} class maps for {} frames",
+        labels.len(),
+        frames.len()
+    );
+    let mut matrices = Matrices::default();
+    let (mut own, mut scan_cells, mut own_observed, mut observed) = (0u64, 0u64, 0u64, 0u64);
+    for (f, l) in frames.iter().zip(labels) {
+        anyhow::ensure!(
+            l.len() == grid.len(),
+            "{method}: {} frame {}: {} cells, the grid has {}",
+            f.sequence,
+            f.index,
+            l.len(),
+            grid.len()
+        );
+        let v = voxelise(voxel, &[(&f.sample.scan, Augment::default())]);
+        let hit = input_cells(&v, grid);
+        for (k, &c) in l.iter().enumerate() {
+            let known = f.sample.labels[k] != UNKNOWN_LABEL && f.exact.as_ref().is_none_or(|e| e[k] != UNKNOWN_LABEL);
+            if known {
+                observed += 1;
+                own_observed += u64::from(c != UNKNOWN_LABEL);
+                if hit[k] {
+                    scan_cells += 1;
+                    own += u64::from(c != UNKNOWN_LABEL);
+                }
+            }
+        }
+        let pred: Vec<u8> = l
+            .iter()
+            .map(|&c| if c == UNKNOWN_LABEL { fallback.index() } else { c })
+            .collect();
+        matrices.add(
+            &pred,
+            &f.sample.labels,
+            f.exact.as_deref(),
+            f.exact_aggregated.as_deref(),
+            Some(&hit),
+        );
+    }
+    let share = |a: u64, b: u64| (b > 0).then(|| a as f64 / b as f64);
+    let cells: Vec<Vec<bool>> = frames
+        .iter()
+        .zip(labels)
+        .map(|(f, l)| own_observed_cells(f, l))
+        .collect();
+    let maps: Vec<&[u8]> = labels.iter().map(|l| l.as_slice()).collect();
+    let own_score = score_on_cells(frames, &maps, &cells);
+    Ok(ReferenceScores {
+        own_cells: vec![(
+            method.to_string(),
+            crate::pipeline::methods::RowStats::of(std::iter::once(&own_score)),
+        )],
+        method: method.into(),
+        frames: frames.len(),
+        fallback,
+        own_share_scan_cells: share(own, scan_cells),
+        own_share_observed: share(own_observed, observed),
+        scores: Scores::of(&matrices),
+    })
+}
+
 /// Predicts every frame from its one scan and one image, scores, writes PNGs every 25 frames.
 pub fn predict_on(
     frames: &[SplitFrame],
@@ -332,6 +458,94 @@ mod tests {
         let hit = input_cells(&v, &grid);
         let cells: Vec<usize> = (0..hit.len()).filter(|&i| hit[i]).collect();
         assert_eq!(cells, [cols + 2, 127 * cols + 127]);
+    }
+
+    /// Hand-built: cell A is observed and hit by the scan, the projection right; cell B is
+    /// observed, not hit, the projection open (fallback grass, the world dirt); cell C is
+    /// unobserved (no pseudo-label), the projection right. Every row counts its cells as the
+    /// networks' do, and B costs a wrong class.
+    #[test]
+    fn a_reference_scores_the_rows_cells_and_pays_for_open_cells() {
+        use sim::scenario::PipelinePreset;
+        use ufo::nn::fusion::{NetConfig, Variant};
+        use ufo::train::TrainSample;
+        use ufo::voxel::ScanInput;
+        let grid = BevGrid::for_preset(PipelinePreset::Ci);
+        let voxel = NetConfig::preset(PipelinePreset::Ci, 0, Variant::LidarOnly)
+            .with_crop(sim::scenario::spec::HeightCrop::Fixed)
+            .voxel;
+        let cell = |x: f32, y: f32| {
+            let (r, c) = grid.cell_of(x, y).expect("in the grid");
+            r * grid.cols() + c
+        };
+        let (a, b, c) = (cell(10.1, 0.1), cell(20.1, 4.1), cell(30.1, -6.1));
+        let [road, grass, dirt, tree] = [Class::Road, Class::Grass, Class::Dirt, Class::Tree].map(|k| k.index());
+        let mut pseudo = vec![UNKNOWN_LABEL; grid.len()];
+        let mut world = vec![UNKNOWN_LABEL; grid.len()];
+        let mut projection = vec![UNKNOWN_LABEL; grid.len()];
+        (pseudo[a], world[a], projection[a]) = (road, road, road);
+        (pseudo[b], world[b]) = (grass, dirt);
+        (world[c], projection[c]) = (tree, tree);
+        let frame = SplitFrame {
+            sequence: "eval_00".into(),
+            index: 0,
+            stamp_s: 0.0,
+            sample: TrainSample {
+                scan: ScanInput {
+                    points: vec![[10.1, 0.1, -1.5]; 3],
+                    pixel: vec![u32::MAX; 3],
+                    features: Default::default(),
+                },
+                uncertainty: vec![0.0; grid.len()],
+                labels: pseudo,
+            },
+            exact: Some(world),
+            exact_aggregated: None,
+            features_ms: 0.0,
+        };
+        let frames = [frame];
+        let r = score_reference(
+            &frames,
+            &[projection.clone()],
+            Class::Grass,
+            &voxel,
+            &grid,
+            "projection",
+        )
+        .expect("scores");
+        // Its own cells: A only (B is open, C unobserved); a network that says grass there is wrong.
+        let cells = [own_observed_cells(&frames[0], &projection)];
+        assert_eq!(cells[0].iter().filter(|&&c| c).count(), 1);
+        assert_eq!(r.own_cells.len(), 1);
+        assert_eq!(r.own_cells[0].1.accuracy.mean, Some(1.0));
+        let grass_everywhere = vec![grass; grid.len()];
+        let other = score_on_cells(&frames, &[grass_everywhere.as_slice()], &cells);
+        assert_eq!((other.cells, other.accuracy), (1, Some(0.0)));
+        assert_eq!(other.confusion.counts[road as usize][grass as usize], 1);
+        assert_eq!((r.own_share_scan_cells, r.own_share_observed), (Some(1.0), Some(0.5)));
+        let sc = &r.scores;
+        assert_eq!(
+            (sc.pseudo.cells, sc.pseudo.accuracy),
+            (2, Some(1.0)),
+            "A and B against pseudo"
+        );
+        assert_eq!((sc.exact_observed.cells, sc.exact_observed.accuracy), (2, Some(0.5)));
+        assert_eq!(sc.exact_observed.confusion.counts[dirt as usize][grass as usize], 1);
+        let scan = sc.exact_scan.as_ref().expect("the scan's row");
+        assert_eq!((scan.cells, scan.accuracy), (1, Some(1.0)), "A only");
+        assert_eq!(
+            (sc.exact_unobserved.cells, sc.exact_unobserved.accuracy),
+            (1, Some(1.0)),
+            "C"
+        );
+        assert!(sc.exact_aggregated.is_none());
+        let short = score_reference(&[], &[vec![0; grid.len()]], Class::Grass, &voxel, &grid, "projection");
+        assert!(
+            short
+                .expect_err("one map, no frame")
+                .to_string()
+                .contains("1 class maps for 0 frames")
+        );
     }
 
     /// A "network" that predicts the pseudo-labels themselves scores, on the headline exact

@@ -138,14 +138,33 @@ fn setting<T: serde::de::DeserializeOwned>(labels: &Path, name: &str, expected: 
     }
 }
 
-/// How the returns are read before they vote, beyond the paper's method: both on in `run`,
-/// `pseudo-label --no-deskew --sky-as-void` for the paper's reading.
+/// The file of a sequence's folder that holds the image projected through each frame's own
+/// scan ([`PseudoConfig::single_scan`]): the reference without a network of `run`'s report.
+pub const PROJECTION_FILE: &str = "projection.safetensors";
+
+/// One frame's returns with their votes: with the segmentation (as the window reads them),
+/// only the unoccluded ones, with their exact classes, and with the segmentation as the
+/// frame's own scan reads them for the projection.
+struct Labelled {
+    points: LabelledPoints,
+    visible: Option<LabelledPoints>,
+    exact: LabelledPoints,
+    own: LabelledPoints,
+}
+
+/// How the returns are read before they vote, beyond the paper's method (both on in `run`,
+/// `pseudo-label --no-deskew --sky-as-void` for the paper's reading), and the window of scans
+/// that vote.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Reading {
     /// Each return moved into the world at its own time ([`SweepMotion`]).
     pub deskew: bool,
     /// Returns the segmentation puts on the sky cast no vote ([`PseudoConfig::skip_sky`]).
     pub skip_sky: bool,
+    /// Frames before and after the reference aggregated: the paper's 50 and 100 in `run`;
+    /// `(0, 0)` labels each frame from its own scan alone (the image projected through one
+    /// scan: what a frame tells without a window).
+    pub window: (usize, usize),
 }
 
 impl Reading {
@@ -153,7 +172,25 @@ impl Reading {
     pub const RUN: Reading = Reading {
         deskew: true,
         skip_sky: true,
+        window: PAPER_WINDOW,
     };
+}
+
+/// The paper's window: 50 frames before the reference, 100 after.
+pub const PAPER_WINDOW: (usize, usize) = (50, 100);
+
+/// Parses `PAST,FUTURE` (frames before and after the reference), each at most 10,000.
+pub fn parse_window(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("`{s}` is not PAST,FUTURE (two counts of frames, such as 50,100)");
+    let (a, b) = s.split_once(',').ok_or_else(bad)?;
+    let count = |t: &str| -> Result<usize, String> {
+        match t.trim().parse::<usize>() {
+            Ok(v) if v <= 10_000 => Ok(v),
+            Ok(v) => Err(format!("{v} frames is above 10000 in `{s}`")),
+            Err(_) => Err(bad()),
+        }
+    };
+    Ok((count(a)?, count(b)?))
 }
 
 pub fn run(
@@ -164,14 +201,21 @@ pub fn run(
     crop: HeightCrop,
     reading: Reading,
 ) -> Result<Vec<SequenceAudit>> {
-    let Reading { deskew, skip_sky } = reading;
+    let Reading {
+        deskew,
+        skip_sky,
+        window: (past, future),
+    } = reading;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     segmenter.save(out)?;
     png::write_atomic(
         &out.join("pseudo.json"),
-        &serde_json::to_string_pretty(
-            &serde_json::json!({ "height_crop": crop, "deskew": deskew, "skip_sky": skip_sky }),
-        )?,
+        &serde_json::to_string_pretty(&serde_json::json!({
+            "height_crop": crop,
+            "deskew": deskew,
+            "skip_sky": skip_sky,
+            "window": { "past": past, "future": future },
+        }))?,
     )?;
     let mut results = Vec::new();
     for file in recordings(input)? {
@@ -182,10 +226,14 @@ pub fn run(
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig::paper(grid)
-            .with_crop(crop)
-            .with_deskew(deskew)
-            .with_sky_skipped(skip_sky);
+        let cfg = PseudoConfig {
+            past,
+            future,
+            ..PseudoConfig::paper(grid)
+                .with_crop(crop)
+                .with_deskew(deskew)
+                .with_sky_skipped(skip_sky)
+        };
         let bar = ProgressBar::new(frames.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")
@@ -195,33 +243,43 @@ pub fn run(
         let visible_cfg = cfg.with_visibility_filter();
         let has_depth = frames.iter().all(|f| !f.image.depth_m.is_empty());
         // Frames in parallel (each one's labels are a function of the frame alone).
-        let labelled: Vec<(LabelledPoints, Option<LabelledPoints>, LabelledPoints)> = frames
+        let labelled: Vec<Labelled> = frames
             .par_iter()
             .enumerate()
             .map(|(k, f)| {
                 let seg = segmenter.segment(f);
                 let motion = cfg.deskew.then(|| SweepMotion::of(&frames, k)).flatten();
                 let m = motion.as_ref();
-                let points = label_points_deskewed(f, m, &cfg, &seg);
-                let visible = has_depth.then(|| label_points_deskewed(f, m, &visible_cfg, &seg));
-                let exact = label_points_exact_deskewed(f, m, &cfg);
+                // The projection reads the scan as the network does: deskewed by the motion
+                // up to the frame (not by the next frame's pose), placed in the world.
+                let past = cfg.deskew.then(|| SweepMotion::past_in_world(&frames, k)).flatten();
+                let labelled = Labelled {
+                    points: label_points_deskewed(f, m, &cfg, &seg),
+                    visible: has_depth.then(|| label_points_deskewed(f, m, &visible_cfg, &seg)),
+                    exact: label_points_exact_deskewed(f, m, &cfg),
+                    own: label_points_deskewed(f, past.as_ref(), &cfg, &seg),
+                };
                 bar.inc(1);
-                (points, visible, exact)
+                labelled
             })
             .collect();
         bar.finish_and_clear();
         let mut points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut visible_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
         let mut exact_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
-        for (p, v, e) in labelled {
-            points.push(p);
-            visible_points.extend(v);
-            exact_points.push(e);
+        let mut own_points: Vec<LabelledPoints> = Vec::with_capacity(frames.len());
+        for l in labelled {
+            points.push(l.points);
+            visible_points.extend(l.visible);
+            exact_points.push(l.exact);
+            own_points.push(l.own);
         }
         let poses: Vec<Pose> = frames.iter().map(|f| f.slam_world_from_lidar).collect();
         let start = Instant::now();
         let pseudo = aggregate_all(&cfg, &points, &poses);
         let rate = frames.len() as f64 / start.elapsed().as_secs_f64().max(1e-9);
+        let projection = aggregate_all(&cfg.single_scan(), &own_points, &poses);
+        drop(own_points);
         let exact = aggregate_all(&cfg, &exact_points, &poses);
         let visible = if has_depth {
             aggregate_all(&visible_cfg, &visible_points, &poses)
@@ -233,6 +291,7 @@ pub fn run(
         let seq_dir = out.join(&name);
         std::fs::create_dir_all(&seq_dir)?;
         ufo::pseudo::labels::save(&seq_dir.join("labels.safetensors"), &grid, &pseudo)?;
+        ufo::pseudo::labels::save(&seq_dir.join(PROJECTION_FILE), &grid, &projection)?;
         // Point labels (the simulator's, or a dataset's annotations) give the exact aggregated truth.
         let annotated = frames
             .iter()

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
 use sim::scenario::spec::HeightCrop;
 use sim::{BevGrid, Scenario};
@@ -14,7 +14,7 @@ use ufo::train::Keep;
 
 use crate::options::{RunOptions, Split};
 use crate::pipeline::methods::{self, MethodResult};
-use crate::pipeline::predict::Predictions;
+use crate::pipeline::predict::{self, Predictions, ReferenceScores};
 use crate::pipeline::pseudo::{self, SequenceAudit};
 use crate::pipeline::segmenter::{ImageSegmenter, SegmentationReport};
 use crate::pipeline::simulate;
@@ -36,6 +36,8 @@ struct RunMetrics<'a> {
     methods: Vec<&'a MethodResult>,
     /// All networks' validation losses flattened: the table is a measurement.
     converged: bool,
+    /// The image projected through each evaluation frame's own scan, on the same cells.
+    reference: &'a ReferenceScores,
     stages: Vec<StageTime>,
 }
 
@@ -193,6 +195,84 @@ pub struct RunResult {
     pub converged: bool,
 }
 
+/// The reference without a network: each evaluation frame's segmentation projected through
+/// its own scan ([`pseudo::PROJECTION_FILE`], written beside the pseudo-labels), the cells it
+/// leaves open given the training pseudo-labels' most frequent class, scored on the cells of
+/// every row of Table I ([`predict::score_reference`]).
+/// Each method's seeds are scored beside it on the observed cells the projection labels itself.
+pub fn projection_reference(p: &Prepared, pseudo_dir: &Path, methods: &[&MethodResult]) -> Result<ReferenceScores> {
+    let mut loaded: std::collections::BTreeMap<&str, Vec<ufo::pseudo::PseudoLabels>> = Default::default();
+    let mut labels = Vec::with_capacity(p.eval_frames.len());
+    for f in &p.eval_frames {
+        if !loaded.contains_key(f.sequence.as_str()) {
+            let path = pseudo_dir.join(&f.sequence).join(pseudo::PROJECTION_FILE);
+            let (grid, maps) = ufo::pseudo::labels::load(&path).with_context(|| {
+                format!(
+                    "{}: run `ufo-bench pseudo-label` on these recordings again",
+                    path.display()
+                )
+            })?;
+            anyhow::ensure!(
+                grid == p.grid,
+                "{}: the projection's grid differs from the pseudo-labels'",
+                path.display()
+            );
+            loaded.insert(f.sequence.as_str(), maps);
+        }
+        let map = loaded[f.sequence.as_str()].get(f.index).with_context(|| {
+            format!(
+                "{}: no frame {} in {}",
+                pseudo_dir.join(&f.sequence).display(),
+                f.index,
+                pseudo::PROJECTION_FILE
+            )
+        })?;
+        labels.push(map.labels.clone());
+    }
+    let counts =
+        ufo::train::label_counts::<{ sim::Class::COUNT }>(p.train_frames.iter().map(|f| f.sample.labels.as_slice()));
+    // The first of the most frequent (ties to the lower index: deterministic).
+    let most = (0..counts.len()).fold(0, |best, k| if counts[k] > counts[best] { k } else { best });
+    let preset = crate::pipeline::train::preset_of(&p.grid)?;
+    let voxel = ufo::nn::fusion::NetConfig::preset(preset, p.seg.feature_channels(), Variant::Ufo)
+        .with_crop(p.crop)
+        .voxel;
+    let mut reference = predict::score_reference(
+        &p.eval_frames,
+        &labels,
+        sim::Class::ALL[most],
+        &voxel,
+        &p.grid,
+        "projection",
+    )?;
+    let cells: Vec<Vec<bool>> = p
+        .eval_frames
+        .iter()
+        .zip(&labels)
+        .map(|(f, l)| predict::own_observed_cells(f, l))
+        .collect();
+    for m in methods {
+        let mut scores = Vec::new();
+        for s in &m.seeds {
+            let maps = p
+                .eval_frames
+                .iter()
+                .map(|f| {
+                    let (indices, maps) = s.predict.predictions.get(&f.sequence)?;
+                    let at = indices.iter().position(|&i| i as usize == f.index)?;
+                    Some(maps[at].as_slice())
+                })
+                .collect::<Option<Vec<&[u8]>>>()
+                .with_context(|| format!("{} seed {}: an evaluation frame without a prediction", m.method, s.seed))?;
+            scores.push(predict::score_on_cells(&p.eval_frames, &maps, &cells));
+        }
+        reference
+            .own_cells
+            .push((m.method.clone(), methods::RowStats::of(scores.iter())));
+    }
+    Ok(reference)
+}
+
 /// The line a report prints when a network's validation (loss or mIoU) was still improving.
 pub fn not_converged(methods: &[&MethodResult]) -> Option<String> {
     let open: Vec<String> = methods
@@ -258,6 +338,7 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
     });
     let rows: Vec<&MethodResult> = methods.iter().collect();
     let converged = rows.iter().all(|m| m.converged);
+    let reference = projection_reference(&p, &out.join("pseudo"), &rows)?;
     let predictions: Vec<(&str, &Predictions)> = methods
         .iter()
         .filter_map(|m| Some((m.method.as_str(), &m.seeds.first()?.predict.predictions)))
@@ -291,6 +372,7 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
         table::every_nth_frame(opt.eval_stride()),
     ));
     report.push_str(&results_section(&rows));
+    report.push_str(&table::reference_section(&reference, &rows));
     report.push_str("\n## Pseudo-label audit\n\n");
     report.push_str(&audit_table(audit));
     if let Some(seg) = SegmentationReport::load(&out.join("pseudo")) {
@@ -351,6 +433,7 @@ pub fn run_on(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Opt
         pseudo_label_audit: audit,
         methods: rows.clone(),
         converged,
+        reference: &reference,
         stages: stages.clone(),
     };
     png::write_atomic(&out.join("metrics.json"), &serde_json::to_string_pretty(&metrics)?)?;

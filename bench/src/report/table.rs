@@ -5,7 +5,7 @@ use serde::Serialize;
 use sim::Class;
 
 use crate::pipeline::methods::{Lead, MethodResult, RowStats, Stat};
-use crate::pipeline::predict::PredictSummary;
+use crate::pipeline::predict::{PredictSummary, ReferenceScores, Scores};
 use crate::pipeline::segmenter::SegmentationReport;
 
 /// Median and 99th percentile of a stage, milliseconds.
@@ -92,25 +92,34 @@ pub fn table(methods: &[&MethodResult]) -> String {
     s.push('\n');
     for m in methods {
         for (truth, r) in truths(m) {
-            s.push_str(&format!(
-                "| {} | {truth} | {} | {} | {} | {} |",
-                m.method,
-                pct_stat(&r.accuracy),
-                pct_stat(&r.mean_iou),
-                pct_stat(&r.mean_iou_truth_classes),
-                pct_stat(&r.mean_iou_all_classes)
-            ));
-            for v in &r.iou {
-                s.push_str(&format!(" {} |", pct(v.mean)));
-            }
-            s.push('\n');
+            s.push_str(&format!("| {} | {truth} |{}\n", m.method, stat_cells(r)));
         }
+    }
+    s
+}
+
+/// The cells of a row of statistics over seeds: accuracy, the three mIoU, each class's mean IoU.
+fn stat_cells(r: &RowStats) -> String {
+    let mut s = format!(
+        " {} | {} | {} | {} |",
+        pct_stat(&r.accuracy),
+        pct_stat(&r.mean_iou),
+        pct_stat(&r.mean_iou_truth_classes),
+        pct_stat(&r.mean_iou_all_classes)
+    );
+    for v in &r.iou {
+        s.push_str(&format!(" {} |", pct(v.mean)));
     }
     s
 }
 
 /// Table I of one seed's prediction (what `predict` prints).
 pub fn table_one(p: &PredictSummary) -> String {
+    table_of(&p.scores)
+}
+
+/// Table I of one set of scores: a row per truth, with its cells.
+fn table_of(sc: &Scores) -> String {
     let mut s = String::from("| truth | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) | cells |");
     for c in Class::ALL {
         s.push_str(&format!(" {} |", c.name()));
@@ -118,7 +127,6 @@ pub fn table_one(p: &PredictSummary) -> String {
     s.push_str("\n|---|---|---|---|---|---|");
     s.push_str(&"---|".repeat(Class::ALL.len()));
     s.push('\n');
-    let sc = &p.scores;
     let rows = rows(
         &sc.pseudo,
         &sc.exact_observed,
@@ -139,6 +147,67 @@ pub fn table_one(p: &PredictSummary) -> String {
             s.push_str(&format!(" {} |", pct(*v)));
         }
         s.push('\n');
+    }
+    s
+}
+
+/// The reference without a network beside Table I: its scores on the same cells, and how
+/// each method's mean compares on the exact rows.
+pub fn reference_section(r: &ReferenceScores, methods: &[&MethodResult]) -> String {
+    let mut s = format!(
+        "### Without a network: the image projected through the frame's own scan\n\n\
+         Each evaluation frame labelled by its segmentation projected through its own scan alone (Eq. 1-3 \
+         with a window of one frame: the majority class of the returns in each cell), the cells it leaves \
+         open given `{}` (the training pseudo-labels' most frequent class), scored on the same cells as \
+         Table I: the one scan and one image a network sees, without learning. It labels {}% of the cells \
+         of the `{SCAN_ROW}` row itself and {}% of the observed cells. One deterministic figure, no seeds.\n\n",
+        r.fallback.name(),
+        pct(r.own_share_scan_cells),
+        pct(r.own_share_observed),
+    );
+    s.push_str(&table_of(&r.scores));
+    s.push('\n');
+    let sc = &r.scores;
+    let exact_rows = [
+        ("exact, observed cells", Some(&sc.exact_observed)),
+        (SCAN_ROW, sc.exact_scan.as_ref()),
+    ];
+    for (truth, score) in exact_rows {
+        let Some(mine) = score.and_then(|x| x.mean_iou) else {
+            continue;
+        };
+        let theirs: Vec<String> = methods
+            .iter()
+            .filter_map(|m| {
+                let (_, row) = truths(m).into_iter().find(|(t, _)| *t == truth)?;
+                let mean = row.mean_iou.mean?;
+                Some(format!(
+                    "{} {} ({:+.1})",
+                    m.method,
+                    pct_stat(&row.mean_iou),
+                    100.0 * (mean - mine)
+                ))
+            })
+            .collect();
+        s.push_str(&format!(
+            "- {truth}: the projection {}; {}\n",
+            pct(Some(mine)),
+            theirs.join(", ")
+        ));
+    }
+    s.push_str(
+        "\nOn the observed cells the projection labels itself (its frame's returns in the image; no \
+         fallback), against the exact world truth, every method on the same cells: where the image's \
+         information is in the network's input.\n\n| method | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) |",
+    );
+    for c in Class::ALL {
+        s.push_str(&format!(" {} |", c.name()));
+    }
+    s.push_str("\n|---|---|---|---|---|");
+    s.push_str(&"---|".repeat(Class::ALL.len()));
+    s.push('\n');
+    for (method, r) in &r.own_cells {
+        s.push_str(&format!("| {method} |{}\n", stat_cells(r)));
     }
     s
 }

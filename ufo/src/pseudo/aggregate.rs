@@ -80,6 +80,17 @@ impl PseudoConfig {
         PseudoConfig { skip_sky, ..self }
     }
 
+    /// The same for one scan alone: no frame before or after the reference votes, so a
+    /// frame's label is its segmentation projected through its own scan (Eq. 1-3 with a
+    /// window of one), the cells its returns fall in and no others.
+    pub fn single_scan(self) -> PseudoConfig {
+        PseudoConfig {
+            past: 0,
+            future: 0,
+            ..self
+        }
+    }
+
     /// The same with heights measured by `crop`.
     pub fn with_crop(self, crop: HeightCrop) -> PseudoConfig {
         PseudoConfig { crop, ..self }
@@ -154,6 +165,15 @@ impl SweepMotion {
         let span_s = (frames[k].stamp_s - frames[k - 1].stamp_s) as f32;
         let (from, to) = (frames[k - 1].slam_world_from_lidar, frames[k].slam_world_from_lidar);
         SweepMotion::new(Pose::IDENTITY, from, to, span_s)
+    }
+
+    /// [`SweepMotion::past`] from the frame's pose in the world: what places the returns of
+    /// one scan in the world as the network's input reads them (for labels of one scan alone).
+    pub fn past_in_world(frames: &[Frame], k: usize) -> Option<SweepMotion> {
+        SweepMotion::past(frames, k).map(|m| SweepMotion {
+            start: frames[k].slam_world_from_lidar,
+            ..m
+        })
     }
 
     /// The motion of a sweep starting at `start`, moving as from `from` to `to` in `span_s`
