@@ -6,7 +6,8 @@ use std::process::ExitCode;
 
 use anyhow::Result;
 use bench::options::{
-    CropArg, PresetArg, Protocol, RunOptions, SegmenterKind, Split, VariantArg, at_least_one, positive_m, unit_interval,
+    CropArg, ImageFeatures, PresetArg, Protocol, RunOptions, SegmenterKind, Split, VariantArg, at_least_one,
+    positive_m, unit_interval,
 };
 use bench::pipeline::segmenter::ImageSegmenter;
 use bench::pipeline::{ablate, predict, pseudo, run, simulate, split, train};
@@ -119,6 +120,10 @@ enum Command {
         /// default): train with several to see its spread.
         #[arg(long, default_value_t = SegTrainConfig::lean().seed)]
         seg_seed: u64,
+        /// What the network segmenter gives `train`'s fusion network (recorded in
+        /// `segmenter.json`).
+        #[arg(long, value_enum, default_value_t = RunOptions::default().image_features)]
+        image_features: ImageFeatures,
         /// Noise of the oracle, in [0, 1].
         #[arg(long, value_parser = unit_interval, default_value_t = RunOptions::default().noise)]
         noise: f32,
@@ -451,12 +456,13 @@ fn dispatch(command: Command) -> Result<()> {
             noise,
             seg_steps,
             seg_seed,
+            image_features,
             height_crop,
             no_deskew,
             sky_as_void,
             window,
         } => {
-            let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, &recordings, &out)?;
+            let seg = ImageSegmenter::build(segmenter, noise, seg_steps, seg_seed, image_features, &recordings, &out)?;
             let reading = pseudo::Reading {
                 deskew: !no_deskew,
                 skip_sky: !sky_as_void,

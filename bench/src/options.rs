@@ -36,6 +36,26 @@ impl SegmenterKind {
     }
 }
 
+/// What the segmentation network gives the fusion network's image stream.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageFeatures {
+    /// Its penultimate feature map (32 channels at a quarter of its input size).
+    #[default]
+    Penultimate,
+    /// The penultimate map and the softmax class probabilities of its head (32 + 11
+    /// channels): the default of `run`, `ablate` and `sweep`; on the default scenario the
+    /// fusion network then keeps the `static` class the image tells (README, "Results").
+    WithProbabilities,
+}
+
+impl ImageFeatures {
+    /// Whether the class probabilities follow the features.
+    pub fn with_probabilities(self) -> bool {
+        self == ImageFeatures::WithProbabilities
+    }
+}
+
 /// Which recordings a command reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -170,6 +190,10 @@ pub struct RunOptions {
     /// Training steps of the segmentation network.
     #[arg(long, value_parser = at_least_one, default_value_t = RunOptions::default().seg_steps)]
     pub seg_steps: usize,
+    /// What the segmentation network gives the fusion network (`--segmenter network`; the
+    /// oracles give one-hot labels).
+    #[arg(long, value_enum, default_value_t = RunOptions::default().image_features)]
+    pub image_features: ImageFeatures,
     /// The protocol (defaults of steps, seeds and strides).
     #[arg(long, value_enum, default_value_t = RunOptions::default().protocol)]
     pub protocol: Protocol,
@@ -206,6 +230,7 @@ impl Default for RunOptions {
             segmenter: SegmenterKind::Network,
             noise: 0.2,
             seg_steps: SegTrainConfig::lean().steps,
+            image_features: ImageFeatures::WithProbabilities,
             protocol: Protocol::Quick,
             steps: None,
             batch: None,

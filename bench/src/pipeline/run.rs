@@ -158,6 +158,7 @@ pub fn prepare(scenario: &Scenario, out: &Path, opt: &RunOptions, recordings: Op
         opt.noise,
         opt.seg_steps,
         SegTrainConfig::lean().seed,
+        opt.image_features,
         source,
         &pseudo_dir,
     )?;

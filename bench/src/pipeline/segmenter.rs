@@ -16,7 +16,7 @@ use ufo::nn::seg2d::{
 };
 use ufo::voxel::FeatureMap;
 
-use crate::options::{SegmenterKind, Split};
+use crate::options::{ImageFeatures, SegmenterKind, Split};
 use crate::pipeline::recordings::{Recording, recordings};
 use crate::report::{pct, png};
 
@@ -24,8 +24,9 @@ use crate::report::{pct, png};
 pub enum ImageSegmenter {
     /// No training: exact or noisy-oracle.
     Oracle(Segmenter),
-    /// The segmentation network, trained on the `train_*` recordings.
-    Network(Box<SegNet>, SegTrainConfig),
+    /// The segmentation network, trained on the `train_*` recordings, and what of it the
+    /// fusion network reads.
+    Network(Box<SegNet>, SegTrainConfig, ImageFeatures),
 }
 
 /// What `segmenter.json` records, so that `train` and `predict` rebuild the same segmenter.
@@ -37,6 +38,9 @@ struct SegmenterFile {
     seed: u64,
     width: usize,
     height: usize,
+    /// The network's image features; files written before the field: the penultimate map.
+    #[serde(default)]
+    image_features: ImageFeatures,
 }
 
 impl ImageSegmenter {
@@ -47,7 +51,7 @@ impl ImageSegmenter {
             ImageSegmenter::Oracle(s) => {
                 s.segment(&f.image.label_with_sky(), f.image.width, f.image.height, f.index as u64)
             }
-            ImageSegmenter::Network(model, cfg) => segment(
+            ImageSegmenter::Network(model, cfg, _) => segment(
                 model,
                 cfg,
                 &f.image.rgb,
@@ -57,8 +61,9 @@ impl ImageSegmenter {
         }
     }
 
-    /// The image features the fusion network samples: the network's penultimate feature map,
-    /// or one-hot labels of an oracle segmentation at 80 x 50.
+    /// The image features the fusion network samples: the network's penultimate feature map
+    /// (and its class probabilities, as asked), or one-hot labels of an oracle segmentation at
+    /// 80 x 50.
     pub fn features(&self, f: &sim::Frame) -> FeatureMap {
         let (w, h) = (f.image.width as usize, f.image.height as usize);
         match self {
@@ -66,7 +71,9 @@ impl ImageSegmenter {
                 let label = s.segment(&f.image.label, f.image.width, f.image.height, f.index as u64);
                 one_hot_features(&label, w, h, 80, 50)
             }
-            ImageSegmenter::Network(model, cfg) => image_features(model, cfg, &f.image.rgb, w, h),
+            ImageSegmenter::Network(model, cfg, which) => {
+                image_features(model, cfg, &f.image.rgb, w, h, which.with_probabilities())
+            }
         }
     }
 
@@ -74,7 +81,14 @@ impl ImageSegmenter {
     pub fn feature_channels(&self) -> usize {
         match self {
             ImageSegmenter::Oracle(_) => Class::COUNT,
-            ImageSegmenter::Network(..) => ufo::nn::seg2d::FEATURE_CHANNELS,
+            ImageSegmenter::Network(_, _, which) => {
+                ufo::nn::seg2d::FEATURE_CHANNELS
+                    + if which.with_probabilities() {
+                        ufo::nn::seg2d::SEG_CLASSES
+                    } else {
+                        0
+                    }
+            }
         }
     }
 
@@ -87,6 +101,7 @@ impl ImageSegmenter {
                 seed: 0,
                 width: 0,
                 height: 0,
+                image_features: ImageFeatures::Penultimate,
             },
             ImageSegmenter::Oracle(ufo::Segmenter::NoisyOracle { noise, seed }) => SegmenterFile {
                 kind: "oracle".into(),
@@ -94,8 +109,9 @@ impl ImageSegmenter {
                 seed: *seed,
                 width: 0,
                 height: 0,
+                image_features: ImageFeatures::Penultimate,
             },
-            ImageSegmenter::Network(model, cfg) => {
+            ImageSegmenter::Network(model, cfg, which) => {
                 ufo::train::save_weights(model.as_ref(), &dir.join("segnet.safetensors"))?;
                 SegmenterFile {
                     kind: "network".into(),
@@ -103,6 +119,7 @@ impl ImageSegmenter {
                     seed: cfg.seed,
                     width: cfg.width,
                     height: cfg.height,
+                    image_features: *which,
                 }
             }
         };
@@ -142,7 +159,7 @@ impl ImageSegmenter {
                         dir.display()
                     )
                 })?;
-                ImageSegmenter::Network(Box::new(model), cfg)
+                ImageSegmenter::Network(Box::new(model), cfg, file.image_features)
             }
             other => anyhow::bail!(
                 "{}: field `kind` = {other:?}: expected \"exact\", \"oracle\" or \"network\"",
@@ -182,7 +199,12 @@ impl SegmentationReport {
 
 /// Trains the segmentation network on the `train_*` recordings and scores it on the others
 /// but the `val_*` ones.
-pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(ImageSegmenter, SegmentationReport)> {
+pub fn train_network(
+    input: &Path,
+    out: &Path,
+    cfg: SegTrainConfig,
+    features: ImageFeatures,
+) -> Result<(ImageSegmenter, SegmentationReport)> {
     let files = recordings(input)?;
     let is_train = |r: &Recording| r.split() == Some(Split::Train);
     let mut samples = Vec::new();
@@ -253,18 +275,19 @@ pub fn train_network(input: &Path, out: &Path, cfg: SegTrainConfig) -> Result<(I
     };
     std::fs::create_dir_all(out)?;
     png::write_atomic(&out.join("segmentation.json"), &serde_json::to_string_pretty(&report)?)?;
-    Ok((ImageSegmenter::Network(Box::new(model), cfg), report))
+    Ok((ImageSegmenter::Network(Box::new(model), cfg, features), report))
 }
 
 impl ImageSegmenter {
     /// The segmenter a run asks for; the network is trained here (`seg_steps` steps from the
     /// seed `seg_seed`) on the `train_*` recordings under `recordings` (its report goes to
-    /// `out/segmentation.json`).
+    /// `out/segmentation.json`) and gives the fusion network `features`.
     pub fn build(
         kind: SegmenterKind,
         noise: f32,
         seg_steps: usize,
         seg_seed: u64,
+        features: ImageFeatures,
         recordings: &Path,
         out: &Path,
     ) -> Result<Self> {
@@ -277,7 +300,7 @@ impl ImageSegmenter {
                     seed: seg_seed,
                     ..SegTrainConfig::lean().with_steps(seg_steps)
                 };
-                let (seg, report) = train_network(recordings, out, cfg)?;
+                let (seg, report) = train_network(recordings, out, cfg, features)?;
                 println!(
                     "segmentation network: {} images, {:.0} s, loss {:.3} -> {:.3}; held-out mIoU {}% (accuracy {}%), \
                      colour classifier mIoU {}% (accuracy {}%)",
@@ -338,6 +361,35 @@ mod tests {
             section.contains("| colour classifier | 30.0 | 70.0 |") && !section.contains("| class |"),
             "{section}"
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A network segmenter's `segmenter.json` keeps what it gives the fusion network, so that
+    /// `train` and `predict` read the channels `pseudo-label` chose; a file written before the
+    /// field reads as the penultimate map it then was.
+    #[test]
+    fn the_image_features_load_back_and_old_files_read_as_the_penultimate_map() {
+        let dir = crate::scratch("segmenter-features");
+        let device = burn::prelude::Device::flex();
+        let cfg = SegTrainConfig {
+            width: 64,
+            height: 32,
+            ..SegTrainConfig::lean()
+        };
+        let model = ufo::nn::seeded(&device, 0, || SegNet::new(&device));
+        let seg = ImageSegmenter::Network(Box::new(model), cfg, ImageFeatures::WithProbabilities);
+        assert_eq!(
+            seg.feature_channels(),
+            ufo::nn::seg2d::FEATURE_CHANNELS + ufo::nn::seg2d::SEG_CLASSES
+        );
+        seg.save(&dir).expect("save");
+        let back = ImageSegmenter::load(&dir).expect("load");
+        assert_eq!(back.feature_channels(), seg.feature_channels());
+        let path = dir.join("segmenter.json");
+        let old = r#"{"kind": "network", "noise": 0.0, "seed": 5, "width": 64, "height": 32}"#;
+        std::fs::write(&path, old).expect("write");
+        let old = ImageSegmenter::load(&dir).expect("load");
+        assert_eq!(old.feature_channels(), ufo::nn::seg2d::FEATURE_CHANNELS);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -163,7 +163,7 @@ pub fn load_split(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::options::SegmenterKind;
+    use crate::options::{ImageFeatures, SegmenterKind};
     use sim::Scenario;
 
     /// With a validation world, every training frame trains and the validation frames are the
@@ -183,7 +183,16 @@ mod tests {
         let frames = |name: &str| summary.sequences.iter().find(|s| s.name == name).map(|s| s.frames);
         assert_eq!((frames("train_00"), frames("val_00")), (Some(20), Some(14)));
         assert!(world("val_00") != world("train_00") && world("val_00") != world("eval_00"));
-        let seg = ImageSegmenter::build(SegmenterKind::Exact, 0.0, 0, 0, &dir, &dir.join("pseudo")).expect("segmenter");
+        let seg = ImageSegmenter::build(
+            SegmenterKind::Exact,
+            0.0,
+            0,
+            0,
+            ImageFeatures::Penultimate,
+            &dir,
+            &dir.join("pseudo"),
+        )
+        .expect("segmenter");
         crate::pipeline::pseudo::run(
             &dir,
             &dir.join("pseudo"),

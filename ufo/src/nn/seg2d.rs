@@ -387,26 +387,52 @@ pub fn segment(model: &SegNet, cfg: &SegTrainConfig, rgb: &[u8], width: usize, h
 }
 
 /// The penultimate feature map of one image (`[h/4, w/4, 32]` of the network's input size), for
-/// the fusion network's image stream.
+/// the fusion network's image stream; with `with_probabilities`, each position's softmax class
+/// probabilities ([`SEG_CLASSES`] of them, from the same forward pass) follow its 32 features.
+/// The probabilities are a function of the features (a 1 x 1 convolution, then the softmax),
+/// but one the fusion network's few steps do not learn: given them, it keeps the classes the
+/// image tells, `static` most (README, "Results").
 pub fn image_features(
     model: &SegNet,
     cfg: &SegTrainConfig,
     rgb: &[u8],
     width: usize,
     height: usize,
+    with_probabilities: bool,
 ) -> crate::voxel::FeatureMap {
     let device = Device::flex();
     let sample = SegSample {
         rgb: resize_rgb(rgb, width, height, cfg.width, cfg.height),
         label: Vec::new(),
     };
-    let (_, features) = model.forward(input_tensor(&[&sample], cfg.width, cfg.height, &device));
-    let [_, c, fh, fw] = features.dims();
+    let (logits, features) = model.forward(input_tensor(&[&sample], cfg.width, cfg.height, &device));
+    let [_, f, fh, fw] = features.dims();
+    let plane = fh * fw;
     let chw = features.into_data().try_into_vec::<f32>().expect("feature data");
-    let mut hwc = vec![0.0f32; c * fh * fw];
-    for ch in 0..c {
-        for p in 0..fh * fw {
-            hwc[p * c + ch] = chw[ch * fh * fw + p];
+    let k = if with_probabilities { SEG_CLASSES } else { 0 };
+    let c = f + k;
+    let mut hwc = vec![0.0f32; c * plane];
+    for ch in 0..f {
+        for p in 0..plane {
+            hwc[p * c + ch] = chw[ch * plane + p];
+        }
+    }
+    if with_probabilities {
+        // The head is a 1 x 1 convolution of the features: its logits are at their positions.
+        debug_assert_eq!(logits.dims(), [1, SEG_CLASSES, fh, fw]);
+        let logits = logits
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("logit data");
+        for p in 0..plane {
+            let max = (0..k).map(|j| logits[j * plane + p]).fold(f32::NEG_INFINITY, f32::max);
+            let out = &mut hwc[p * c + f..(p + 1) * c];
+            for (j, o) in out.iter_mut().enumerate() {
+                *o = (logits[j * plane + p] - max).exp();
+            }
+            let sum: f32 = out.iter().sum();
+            out.iter_mut().for_each(|o| *o /= sum);
         }
     }
     crate::voxel::FeatureMap {
@@ -515,6 +541,56 @@ mod tests {
                 reference,
                 "{width} x {height}"
             );
+        }
+    }
+
+    /// With the probabilities, the features are the penultimate map's, then a distribution per
+    /// position whose argmax is the class the logits give there.
+    #[test]
+    fn probabilities_follow_the_features_and_agree_with_the_logits() {
+        let device = Device::flex();
+        let model = crate::nn::seeded(&device, 3, || SegNet::new(&device));
+        let cfg = SegTrainConfig {
+            width: 64,
+            height: 32,
+            ..SegTrainConfig::lean()
+        };
+        let rgb: Vec<u8> = (0..64 * 32 * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let plain = image_features(&model, &cfg, &rgb, 64, 32, false);
+        let with = image_features(&model, &cfg, &rgb, 64, 32, true);
+        assert_eq!((plain.width, plain.height, plain.channels), (16, 8, FEATURE_CHANNELS));
+        assert_eq!(
+            (with.width, with.height, with.channels),
+            (16, 8, FEATURE_CHANNELS + SEG_CLASSES)
+        );
+        let sample = SegSample {
+            rgb: rgb.clone(),
+            label: Vec::new(),
+        };
+        let (logits, _) = model.forward(input_tensor(&[&sample], 64, 32, &device));
+        let argmax: Vec<i64> = logits
+            .argmax(1)
+            .into_data()
+            .convert::<i64>()
+            .try_into_vec::<i64>()
+            .expect("argmax");
+        assert_eq!(argmax.len(), 16 * 8);
+        for (p, &class) in argmax.iter().enumerate() {
+            let (a, b) = (
+                &plain.data[p * FEATURE_CHANNELS..(p + 1) * FEATURE_CHANNELS],
+                &with.data[p * with.channels..(p + 1) * with.channels],
+            );
+            assert_eq!(a, &b[..FEATURE_CHANNELS], "position {p}");
+            let probs = &b[FEATURE_CHANNELS..];
+            assert!(
+                (probs.iter().sum::<f32>() - 1.0).abs() < 1e-5,
+                "position {p}: {probs:?}"
+            );
+            assert!(probs.iter().all(|&q| q > 0.0), "position {p}: {probs:?}");
+            let best = (0..SEG_CLASSES)
+                .max_by(|&i, &j| probs[i].total_cmp(&probs[j]))
+                .expect("classes");
+            assert_eq!(best as i64, class, "position {p}: {probs:?}");
         }
     }
 }
