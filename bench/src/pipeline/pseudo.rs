@@ -226,14 +226,11 @@ pub fn run(
         let grid = grid
             .or_else(|| frames[0].bev_truth.as_ref().map(|t| t.grid))
             .unwrap_or(BevGrid::paper_crop(0.2));
-        let cfg = PseudoConfig {
-            past,
-            future,
-            ..PseudoConfig::paper(grid)
-                .with_crop(crop)
-                .with_deskew(deskew)
-                .with_sky_skipped(skip_sky)
-        };
+        let cfg = PseudoConfig::paper(grid)
+            .with_window(past, future)
+            .with_crop(crop)
+            .with_deskew(deskew)
+            .with_sky_skipped(skip_sky);
         let bar = ProgressBar::new(frames.len() as u64);
         bar.set_style(
             ProgressStyle::with_template("{msg:>10} segment+project [{bar:30}] {pos}/{len} {per_sec} ETA {eta}")

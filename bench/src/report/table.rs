@@ -83,18 +83,31 @@ pub fn truths(m: &MethodResult) -> Vec<(&'static str, &RowStats)> {
 
 /// The paper's Table I layout: one row per method and truth, mean ± std over seeds.
 pub fn table(methods: &[&MethodResult]) -> String {
-    let mut s = String::from("| method | truth | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) |");
-    for c in Class::ALL {
-        s.push_str(&format!(" {} |", c.name()));
-    }
-    s.push_str("\n|---|---|---|---|---|---|");
-    s.push_str(&"---|".repeat(Class::ALL.len()));
-    s.push('\n');
+    let mut s = class_header(&[
+        "method",
+        "truth",
+        "Acc",
+        "mIoU",
+        "mIoU (truth's classes)",
+        "mIoU (10 classes)",
+    ]);
     for m in methods {
         for (truth, r) in truths(m) {
             s.push_str(&format!("| {} | {truth} |{}\n", m.method, stat_cells(r)));
         }
     }
+    s
+}
+
+/// A markdown table's header and separator lines: `columns`, then one per class.
+fn class_header(columns: &[&str]) -> String {
+    let mut s = String::from("|");
+    for c in columns.iter().copied().chain(Class::ALL.iter().map(|c| c.name())) {
+        s.push_str(&format!(" {c} |"));
+    }
+    s.push_str("\n|");
+    s.push_str(&"---|".repeat(columns.len() + Class::ALL.len()));
+    s.push('\n');
     s
 }
 
@@ -120,13 +133,14 @@ pub fn table_one(p: &PredictSummary) -> String {
 
 /// Table I of one set of scores: a row per truth, with its cells.
 fn table_of(sc: &Scores) -> String {
-    let mut s = String::from("| truth | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) | cells |");
-    for c in Class::ALL {
-        s.push_str(&format!(" {} |", c.name()));
-    }
-    s.push_str("\n|---|---|---|---|---|---|");
-    s.push_str(&"---|".repeat(Class::ALL.len()));
-    s.push('\n');
+    let mut s = class_header(&[
+        "truth",
+        "Acc",
+        "mIoU",
+        "mIoU (truth's classes)",
+        "mIoU (10 classes)",
+        "cells",
+    ]);
     let rows = rows(
         &sc.pseudo,
         &sc.exact_observed,
@@ -198,14 +212,15 @@ pub fn reference_section(r: &ReferenceScores, methods: &[&MethodResult]) -> Stri
     s.push_str(
         "\nOn the observed cells the projection labels itself (its frame's returns in the image; no \
          fallback), against the exact world truth, every method on the same cells: where the image's \
-         information is in the network's input.\n\n| method | Acc | mIoU | mIoU (truth's classes) | mIoU (10 classes) |",
+         information is in the network's input.\n\n",
     );
-    for c in Class::ALL {
-        s.push_str(&format!(" {} |", c.name()));
-    }
-    s.push_str("\n|---|---|---|---|---|");
-    s.push_str(&"---|".repeat(Class::ALL.len()));
-    s.push('\n');
+    s.push_str(&class_header(&[
+        "method",
+        "Acc",
+        "mIoU",
+        "mIoU (truth's classes)",
+        "mIoU (10 classes)",
+    ]));
     for (method, r) in &r.own_cells {
         s.push_str(&format!("| {method} |{}\n", stat_cells(r)));
     }
@@ -307,4 +322,18 @@ pub fn segmentation_section(r: &SegmentationReport) -> String {
         }
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    /// The header of every per-class table: the given columns, then the ten classes in
+    /// index order, and a separator cell for each.
+    #[test]
+    fn a_class_header_names_the_columns_then_the_ten_classes() {
+        assert_eq!(
+            super::class_header(&["method", "Acc"]),
+            "| method | Acc | void | dynamic | static | road | grass | dirt | puddle | rubble | tree | bush |\n\
+             |---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        );
+    }
 }

@@ -80,15 +80,16 @@ impl PseudoConfig {
         PseudoConfig { skip_sky, ..self }
     }
 
+    /// The same with `past` frames before the reference and `future` after it voting.
+    pub fn with_window(self, past: usize, future: usize) -> PseudoConfig {
+        PseudoConfig { past, future, ..self }
+    }
+
     /// The same for one scan alone: no frame before or after the reference votes, so a
     /// frame's label is its segmentation projected through its own scan (Eq. 1-3 with a
     /// window of one), the cells its returns fall in and no others.
     pub fn single_scan(self) -> PseudoConfig {
-        PseudoConfig {
-            past: 0,
-            future: 0,
-            ..self
-        }
+        self.with_window(0, 0)
     }
 
     /// The same with heights measured by `crop`.
